@@ -1,0 +1,34 @@
+"""MuJoCo twins of the SO-100 and SO-101 arms: scenes, tasks, scripted experts, registered Gymnasium envs.
+
+Importing this package registers `smolmem/SO101PickPlace-v0`, `smolmem/SO101CueRecall-v0`,
+`smolmem/SO101Conveyor-v0` and their `SO100...` counterparts with Gymnasium.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from smolmem.sim.tasks import TASKS
+
+ROBOTS = ("SO101", "SO100")
+
+
+def env_id(robot: str, task: str) -> str:
+    """The registered id, e.g. env_id("so101", "CueRecall") -> "smolmem/SO101CueRecall-v0"."""
+    return f"smolmem/{robot.upper()}{task}-v0"
+
+
+def _register() -> None:
+    for robot in ROBOTS:
+        for task, cls in TASKS.items():
+            if env_id(robot, task) in gym.registry:
+                continue
+            gym.register(
+                id=env_id(robot, task),
+                entry_point="smolmem.sim.env:TwinEnv",
+                kwargs={"task": task, "robot": robot.lower()},
+                max_episode_steps=None,
+            )
+
+
+_register()

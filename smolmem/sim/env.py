@@ -1,0 +1,136 @@
+"""The twin as a Gymnasium env: LeRobot's joint names and units, `top`/`wrist` cameras, seeded resets.
+
+Observation: {"pixels": {camera: uint8 HxWx3}, "agent_pos": float32[6]} in LeRobot units (degrees,
+gripper 0-100); action: float32[6] joint targets in the same units, as a real so10x_follower takes.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+
+from smolmem.errors import SmolMemError
+from smolmem.sim.arms import MOTOR_NAMES, get_arm
+from smolmem.sim.randomization import AppearanceRandomizer, RandomizationConfig
+from smolmem.sim.scene import SIM_FPS, SUBSTEPS, compile_scene, new_scene_spec
+from smolmem.sim.tasks import TASKS, Task
+
+CAMERAS = ("top", "wrist")
+IMAGE_SIZES = (64, 96, 128, 160, 192, 224, 256)
+
+
+class TwinEnv(gym.Env):
+    """An SO-101 or SO-100 twin running one task."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": SIM_FPS}
+
+    def __init__(self, task: str = "PickPlace", robot: str = "so101", image_size: int = 128,
+                 cameras: tuple[str, ...] | list[str] = CAMERAS, domain_randomization: bool = True,
+                 render_mode: str = "rgb_array", max_episode_steps: int | None = None, **task_kwargs):
+        if task not in TASKS:
+            raise SmolMemError(f"unknown task '{task}': choose one of {', '.join(TASKS)}")
+        if image_size not in IMAGE_SIZES:
+            raise SmolMemError(f"image_size {image_size} is not supported: choose one of {IMAGE_SIZES}")
+        unknown = [c for c in cameras if c not in CAMERAS]
+        if unknown or not cameras:
+            raise SmolMemError(f"camera(s) {unknown or cameras} do not exist on the twin: choose from {CAMERAS}")
+        self.arm = get_arm(robot)
+        self.task: Task = TASKS[task](**task_kwargs)
+        self.task_name = task
+        self.image_size = image_size
+        self.camera_names = tuple(cameras)
+        self.render_mode = render_mode
+
+        spec = new_scene_spec(self.arm, image_size)
+        self.task.build(spec)
+        self.handles = compile_scene(spec)
+        self.model = self.handles.model
+        self.data = mujoco.MjData(self.model)
+        self.task.bind(self.model)
+        self.randomizer = AppearanceRandomizer(self.handles, RandomizationConfig(enabled=domain_randomization))
+        self.max_episode_steps = max_episode_steps or self.task.max_steps
+        self._renderer: mujoco.Renderer | None = None
+
+        low, high = self.arm.action_bounds()
+        self.action_space = gym.spaces.Box(low=low, high=high, dtype=np.float32)
+        img = gym.spaces.Box(0, 255, shape=(image_size, image_size, 3), dtype=np.uint8)
+        self.observation_space = gym.spaces.Dict({
+            "pixels": gym.spaces.Dict({c: img for c in self.camera_names}),
+            "agent_pos": gym.spaces.Box(-np.inf, np.inf, shape=(len(MOTOR_NAMES),), dtype=np.float32),
+        })
+        self.rest_q = self.arm.from_lerobot(np.array(self.arm.rest_pose_deg))
+        self.step_count = 0
+        self.episode = None
+        self.instruction = ""
+
+    # LeRobot's eval reads the language instruction through env.call("task_description") or "task".
+    @property
+    def task_description(self) -> str:
+        return self.instruction
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        episode_seed = int(self.np_random.integers(2**31 - 1))
+        layout_seq, appearance_seq, cue_seq = np.random.SeedSequence(episode_seed).spawn(3)
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[self.handles.arm_qpos] = self.rest_q
+        self.data.ctrl[:] = self.rest_q
+        self.randomizer.apply(np.random.default_rng(appearance_seq))
+        self.episode = self.task.reset(self.model, self.data, np.random.default_rng(layout_seq),
+                                       np.random.default_rng(cue_seq), options or {})
+        self.instruction = self.episode.instruction
+        self.step_count = 0
+        mujoco.mj_forward(self.model, self.data)
+        return self._observation(), self._info(False)
+
+    def step(self, action):
+        action = np.asarray(action, dtype=np.float32).reshape(-1)
+        if action.shape != (len(MOTOR_NAMES),):
+            raise SmolMemError(f"action must have {len(MOTOR_NAMES)} values {MOTOR_NAMES}, got shape {action.shape}")
+        if self.task.hold_pose(self.step_count):
+            ctrl = self.rest_q
+        else:
+            ctrl = self.arm.from_lerobot(np.clip(action, self.action_space.low, self.action_space.high))
+        self.data.ctrl[:] = ctrl
+        self.task.before_step(self.model, self.data, self.step_count)
+        mujoco.mj_step(self.model, self.data, nstep=SUBSTEPS)
+        self.step_count += 1
+        self.task.before_step(self.model, self.data, self.step_count)
+        success, failed = self.task.evaluate(self.model, self.data, self.tcp_position())
+        terminated = success or failed
+        truncated = self.step_count >= self.max_episode_steps
+        return self._observation(), float(success), terminated, truncated, self._info(success)
+
+    def joint_positions(self) -> np.ndarray:
+        """Present joint positions in LeRobot units."""
+        return self.arm.to_lerobot(self.data.qpos[self.handles.arm_qpos])
+
+    def tcp_position(self) -> np.ndarray:
+        return self.data.site_xpos[self.handles.tcp_site].copy()
+
+    def render_camera(self, camera: str) -> np.ndarray:
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.model, self.image_size, self.image_size)
+            for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION,
+                         mujoco.mjtRndFlag.mjRND_SKYBOX):
+                self._renderer.scene.flags[flag] = False
+        self._renderer.update_scene(self.data, camera=self.handles.cameras[camera])
+        return self._renderer.render().copy()
+
+    def render(self):
+        return self.render_camera(self.camera_names[0])
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def _observation(self) -> dict:
+        return {
+            "pixels": {c: self.render_camera(c) for c in self.camera_names},
+            "agent_pos": self.joint_positions(),
+        }
+
+    def _info(self, success: bool) -> dict:
+        return {"is_success": bool(success), "task": self.instruction, "step": self.step_count}

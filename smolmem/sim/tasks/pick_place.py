@@ -1,0 +1,81 @@
+"""PickPlace: pick a named cube (a distractor of another colour is present) and put it in a bowl or on a target."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from smolmem.sim.tasks.base import (
+    COLORS,
+    CUBE_HALF,
+    EpisodeState,
+    Task,
+    add_bowl,
+    add_cube,
+    add_pad,
+    body_geoms,
+    sample_separated,
+    set_free_pose,
+)
+
+_BOWL_TEMPLATES = ("put the {c} cube in the {t} bowl", "place the {c} block into the {t} bowl",
+                   "pick up the {c} cube and drop it in the {t} bowl")
+_PAD_TEMPLATES = ("put the {c} cube on the {t} target", "place the {c} block on the {t} mark",
+                  "move the {c} cube onto the {t} target")
+
+
+class PickPlace(Task):
+    name = "PickPlace"
+    max_steps = 220
+
+    def __init__(self, distractor: bool = True):
+        self.distractor = distractor
+
+    def build(self, spec: mujoco.MjSpec) -> None:
+        add_cube(spec, "cube")
+        add_cube(spec, "distractor")
+        add_bowl(spec, "bowl")
+        add_pad(spec, "pad", radius=0.035)
+
+    def bind(self, model: mujoco.MjModel) -> None:
+        self.bowl_mocap = model.body("bowl").mocapid[0]
+        self.pad_mocap = model.body("pad").mocapid[0]
+        self.cube_geom = model.geom("cube_geom").id
+        self.distractor_geom = model.geom("distractor_geom").id
+        self.bowl_geoms = body_geoms(model, "bowl")
+        self.pad_geom = model.geom("pad_geom").id
+        self.cube_body = model.body("cube").id
+
+    def reset(self, model, data, rng, cue_rng, options) -> EpisodeState:
+        names = list(COLORS)
+        cube_c, distractor_c, target_c = (names[i] for i in rng.choice(len(names), size=3, replace=False))
+        use_bowl = bool(rng.integers(2))
+        cube_xy, target_xy, distractor_xy = sample_separated(rng, 3, min_dist=0.1)
+        cube_yaw, distractor_yaw = rng.uniform(-np.pi / 4, np.pi / 4, size=2)
+        set_free_pose(model, data, "cube_joint", [*cube_xy, CUBE_HALF], cube_yaw)
+        far = [0.0, 0.6, -0.5]  # parked under the table when unused
+        set_free_pose(model, data, "distractor_joint", [*distractor_xy, CUBE_HALF] if self.distractor else far,
+                      distractor_yaw)
+        model.geom_rgba[self.cube_geom, :3] = COLORS[cube_c]
+        model.geom_rgba[self.distractor_geom, :3] = COLORS[distractor_c]
+        data.mocap_pos[self.bowl_mocap] = [*target_xy, 0.0] if use_bowl else [0.0, -0.6, -0.5]
+        data.mocap_pos[self.pad_mocap] = [*target_xy, 0.0] if not use_bowl else [0.0, -0.6, -0.5]
+        for g in self.bowl_geoms:
+            model.geom_rgba[g, :3] = COLORS[target_c]
+        model.geom_rgba[self.pad_geom, :3] = COLORS[target_c]
+        templates = _BOWL_TEMPLATES if use_bowl else _PAD_TEMPLATES
+        instruction = templates[int(rng.integers(len(templates)))].format(c=cube_c, t=target_c)
+        self.target_xy = np.asarray(target_xy)
+        self.use_bowl = use_bowl
+        return EpisodeState(instruction=instruction, extras={
+            "cube_xy": np.asarray(cube_xy), "cube_yaw": float(cube_yaw), "target_xy": self.target_xy,
+            "use_bowl": use_bowl,
+        })
+
+    def evaluate(self, model, data, tcp) -> tuple[bool, bool]:
+        cube = data.xpos[self.cube_body]
+        in_target = np.linalg.norm(cube[:2] - self.target_xy) < (0.035 if self.use_bowl else 0.03)
+        resting = cube[2] < 0.03 and np.linalg.norm(data.cvel[self.cube_body][3:]) < 0.05
+        released = np.linalg.norm(tcp[:2] - cube[:2]) > 0.0 and tcp[2] - cube[2] > 0.02
+        fell = cube[2] < -0.05
+        return bool(in_target and resting and released), bool(fell)
