@@ -50,6 +50,7 @@ class TwinEnv(gym.Env):
         self.task.bind(self.model)
         self.randomizer = AppearanceRandomizer(self.handles, RandomizationConfig(enabled=domain_randomization))
         self.max_episode_steps = max_episode_steps or self.task.max_steps
+        self._max_episode_steps = self.max_episode_steps  # read by lerobot-eval through env.call
         self._renderer: mujoco.Renderer | None = None
 
         low, high = self.arm.action_bounds()

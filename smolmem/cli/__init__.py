@@ -1,0 +1,1 @@
+"""The `smolmem` console command (LeRobot-style subcommands)."""

@@ -1,0 +1,41 @@
+"""`smolmem` entry point: parses subcommands, prints results, turns user errors into one-line messages."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from smolmem.cli import demo, info, sim
+from smolmem.errors import SmolMemError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="smolmem",
+        description="smolmem: SO100/SO101 twins, datasets and memory-augmented policies on top of LeRobot.",
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="show library log messages")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    demo.add_parser(sub)
+    sim.add_parser(sub)
+    info.add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(message)s")
+    try:
+        return int(args.func(args) or 0)
+    except SmolMemError as err:
+        print(f"smolmem: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("smolmem: interrupted; finished episodes are kept (re-run with --resume to continue)", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

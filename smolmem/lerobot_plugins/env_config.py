@@ -1,0 +1,55 @@
+"""`--env.type=smolmem`: lets `lerobot-eval` (and `lerobot-train`'s periodic eval) run a twin task."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs import FeatureType, PolicyFeature
+from lerobot.envs.configs import EnvConfig
+from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
+
+from smolmem.sim.arms import MOTOR_NAMES
+
+
+@EnvConfig.register_subclass("smolmem")
+@dataclass
+class SmolMemEnvConfig(EnvConfig):
+    """A smolmem twin task, e.g. `--env.task=SO101CueRecall-v0` (any id registered under `smolmem/`)."""
+
+    task: str | None = "SO101CueRecall-v0"
+    fps: int = 30
+    image_size: int = 128
+    cameras: list[str] = field(default_factory=lambda: ["top", "wrist"])
+    domain_randomization: bool = True
+    episode_length: int | None = None
+    features: dict[str, PolicyFeature] = field(default_factory=dict)
+    features_map: dict[str, str] = field(default_factory=dict)
+
+    def __post_init__(self):
+        image = PolicyFeature(type=FeatureType.VISUAL, shape=(self.image_size, self.image_size, 3))
+        self.features = {
+            ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(len(MOTOR_NAMES),)),
+            "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(len(MOTOR_NAMES),)),
+            **{f"pixels/{cam}": image for cam in self.cameras},
+        }
+        self.features_map = {
+            ACTION: ACTION,
+            "agent_pos": OBS_STATE,
+            **{f"pixels/{cam}": f"{OBS_IMAGES}.{cam}" for cam in self.cameras},
+        }
+
+    @property
+    def package_name(self) -> str:
+        return "smolmem.sim"
+
+    @property
+    def gym_id(self) -> str:
+        return f"smolmem/{self.task}"
+
+    @property
+    def gym_kwargs(self) -> dict:
+        kwargs = {"image_size": self.image_size, "cameras": tuple(self.cameras),
+                  "domain_randomization": self.domain_randomization}
+        if self.episode_length:
+            kwargs["max_episode_steps"] = self.episode_length
+        return kwargs

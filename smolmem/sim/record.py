@@ -1,0 +1,181 @@
+"""Records scripted-expert demonstrations from a twin into a LeRobotDataset v3 (resumable, crash-safe).
+
+Episode i always uses seed `seed + i`, so a run that was interrupted and resumed produces the same
+dataset as one that was not. Each episode is committed (parquet footers and metadata flushed) before
+the next starts; an interruption loses at most the episode in progress. A new dataset is built under
+`<root>.partial` and renamed to `<root>` once its first episode is committed, so a failed first
+episode leaves nothing behind.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from smolmem.errors import SmolMemError
+from smolmem.sim import env_id
+from smolmem.sim.arms import MOTOR_NAMES, get_arm
+from smolmem.sim.experts import make_expert
+from smolmem.sim.scene import SIM_FPS
+
+logger = logging.getLogger(__name__)
+
+MOTOR_FEATURE_NAMES = [f"{m}.pos" for m in MOTOR_NAMES]
+RECORD_STATE = "meta/smolmem_record.json"
+MIN_FREE_MB = 200
+
+
+@dataclass
+class RecordConfig:
+    """What `smolmem sim record` records."""
+
+    repo_id: str
+    root: Path
+    robot: str = "so101"
+    task: str = "CueRecall"
+    episodes: int = 10
+    image_size: int = 128
+    cameras: tuple[str, ...] = ("top", "wrist")
+    seed: int = 0
+    domain_randomization: bool = True
+    resume: bool = False
+    keep_failures: bool = False
+    task_kwargs: dict | None = None
+
+
+def dataset_features(image_size: int, cameras: tuple[str, ...]) -> dict:
+    """LeRobot feature schema of a twin dataset (the same keys a real so10x_follower records)."""
+    features = {
+        "observation.state": {"dtype": "float32", "shape": (len(MOTOR_NAMES),), "names": MOTOR_FEATURE_NAMES},
+        "action": {"dtype": "float32", "shape": (len(MOTOR_NAMES),), "names": MOTOR_FEATURE_NAMES},
+    }
+    for cam in cameras:
+        features[f"observation.images.{cam}"] = {
+            "dtype": "video", "shape": (image_size, image_size, 3), "names": ["height", "width", "channels"],
+        }
+    return features
+
+
+def check_output_root(root: Path, resume: bool) -> None:
+    """Fail before any work if the dataset root cannot be written (or would be overwritten)."""
+    if root.exists() and not resume:
+        raise SmolMemError(f"dataset root {root} already exists: pass --resume to add episodes, or choose another --root")
+    if resume and not (root / "meta" / "info.json").is_file():
+        raise SmolMemError(f"--resume was given but {root} holds no LeRobot dataset (meta/info.json is missing)")
+    parent = root if root.exists() else root.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=parent):
+            pass
+    except OSError as err:
+        raise SmolMemError(f"cannot write to {parent} ({err.strerror}): choose a --root in a folder you can write to") from err
+    free_mb = shutil.disk_usage(parent).free / 2**20
+    if free_mb < MIN_FREE_MB:
+        raise SmolMemError(f"only {free_mb:.0f} MB free at {parent}: free some space or choose another --root")
+
+
+def record_dataset(cfg: RecordConfig, progress: Callable[[int, int, bool], None] | None = None):
+    """Record expert episodes until the dataset holds `cfg.episodes`; returns the LeRobotDataset (read mode)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    arm = get_arm(cfg.robot)
+    root = Path(cfg.root)
+    check_output_root(root, cfg.resume)
+    env = gym.make(env_id(arm.name, cfg.task), image_size=cfg.image_size, cameras=cfg.cameras,
+                   domain_randomization=cfg.domain_randomization, **(cfg.task_kwargs or {}))
+    features = dataset_features(cfg.image_size, cfg.cameras)
+    done = 0
+    attempt = 0
+    if cfg.resume:
+        existing = LeRobotDataset(cfg.repo_id, root=root)
+        _check_compatible(existing.meta, features, root)
+        done = existing.meta.total_episodes
+        attempt = int(_read_record_state(root).get("next_seed_offset", done))
+        del existing
+    partial = root.with_name(root.name + ".partial")
+    try:
+        while done < cfg.episodes:
+            frames, success = _run_episode(env, cfg.seed + attempt)
+            attempt += 1
+            if not success and not cfg.keep_failures:
+                logger.warning("expert failed on seed %d; episode skipped", cfg.seed + attempt - 1)
+                if progress:
+                    progress(done, cfg.episodes, False)
+                continue
+            if done == 0 and not root.exists():
+                shutil.rmtree(partial, ignore_errors=True)
+                ds = LeRobotDataset.create(cfg.repo_id, fps=SIM_FPS, features=features, root=partial,
+                                           robot_type=f"{arm.name}_twin", use_videos=True)
+            else:
+                ds = LeRobotDataset.resume(cfg.repo_id, root=root)
+            for frame in frames:
+                ds.add_frame(frame)
+            ds.save_episode()
+            ds.finalize()
+            _write_record_state(ds.root, cfg, attempt)
+            if ds.root == partial:
+                partial.rename(root)
+            done += 1
+            if progress:
+                progress(done, cfg.episodes, True)
+    finally:
+        env.close()
+        shutil.rmtree(partial, ignore_errors=True)
+    return LeRobotDataset(cfg.repo_id, root=root)
+
+
+def _run_episode(env: gym.Env, seed: int) -> tuple[list[dict], bool]:
+    obs, info = env.reset(seed=seed)
+    expert = make_expert(env)
+    frames = []
+    while True:
+        action = expert.act()
+        frame = {"observation.state": obs["agent_pos"], "action": action, "task": info["task"]}
+        for cam, img in obs["pixels"].items():
+            frame[f"observation.images.{cam}"] = img
+        frames.append(frame)
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            return frames, bool(info["is_success"])
+
+
+def _write_record_state(root: Path, cfg: RecordConfig, next_seed_offset: int) -> None:
+    """Remember how the dataset was made and how many seeds were consumed, so a resume continues them."""
+    state = {"robot": cfg.robot, "task": cfg.task, "seed": cfg.seed, "next_seed_offset": next_seed_offset,
+             "domain_randomization": cfg.domain_randomization, "task_kwargs": cfg.task_kwargs or {}}
+    path = root / RECORD_STATE
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(state, indent=2))
+    tmp.replace(path)
+
+
+def _read_record_state(root: Path) -> dict:
+    path = root / RECORD_STATE
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def _check_compatible(meta, features: dict, root: Path) -> None:
+    for key, feat in features.items():
+        have = meta.features.get(key)
+        if have is None or tuple(have["shape"]) != tuple(feat["shape"]):
+            raise SmolMemError(
+                f"cannot resume {root}: its feature '{key}' is {have and tuple(have['shape'])}, this run records "
+                f"{tuple(feat['shape'])}; use the same --image-size/--cameras as the first run, or a new --root"
+            )
+
+
+def episode_frames(dataset, episode: int) -> tuple[np.ndarray, list[str]]:
+    """All frames of one episode as (states, camera keys); a small helper for viewers and tests."""
+    ep = dataset.meta.episodes[episode]
+    start, stop = ep["dataset_from_index"], ep["dataset_to_index"]
+    states = np.stack([dataset.hf_dataset[i]["observation.state"].numpy() for i in range(start, stop)])
+    return states, list(dataset.meta.video_keys)
