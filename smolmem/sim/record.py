@@ -9,11 +9,14 @@ episode leaves nothing behind.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
 import shutil
+import signal
 import tempfile
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -111,19 +114,20 @@ def record_dataset(cfg: RecordConfig, progress: Callable[[int, int, bool], None]
                 if progress:
                     progress(done, cfg.episodes, False)
                 continue
-            if done == 0 and not root.exists():
-                shutil.rmtree(partial, ignore_errors=True)
-                ds = LeRobotDataset.create(cfg.repo_id, fps=SIM_FPS, features=features, root=partial,
-                                           robot_type=f"{arm.name}_twin", use_videos=True)
-            else:
-                ds = LeRobotDataset.resume(cfg.repo_id, root=root)
-            for frame in frames:
-                ds.add_frame(frame)
-            ds.save_episode()
-            ds.finalize()
-            _write_record_state(ds.root, cfg, attempt)
-            if ds.root == partial:
-                partial.rename(root)
+            with _interrupts_deferred():  # a Ctrl-C during the commit lands after it
+                if done == 0 and not root.exists():
+                    shutil.rmtree(partial, ignore_errors=True)
+                    ds = LeRobotDataset.create(cfg.repo_id, fps=SIM_FPS, features=features, root=partial,
+                                               robot_type=f"{arm.name}_twin", use_videos=True)
+                else:
+                    ds = LeRobotDataset.resume(cfg.repo_id, root=root)
+                for frame in frames:
+                    ds.add_frame(frame)
+                ds.save_episode()
+                ds.finalize()
+                _write_record_state(ds.root, cfg, attempt)
+                if ds.root == partial:
+                    partial.rename(root)
             done += 1
             if progress:
                 progress(done, cfg.episodes, True)
@@ -131,6 +135,23 @@ def record_dataset(cfg: RecordConfig, progress: Callable[[int, int, bool], None]
         env.close()
         shutil.rmtree(partial, ignore_errors=True)
     return LeRobotDataset(cfg.repo_id, root=root)
+
+
+@contextlib.contextmanager
+def _interrupts_deferred():
+    """Hold SIGINT/SIGTERM until the block ends, then raise KeyboardInterrupt (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    received: list[int] = []
+    previous = {sig: signal.signal(sig, lambda s, _f: received.append(s)) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if received:
+        raise KeyboardInterrupt
 
 
 def _run_episode(env: gym.Env, seed: int) -> tuple[list[dict], bool]:

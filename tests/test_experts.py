@@ -1,0 +1,38 @@
+"""Every task's scripted expert succeeds on seeded episodes (the full 100-episode rates are a benchmark)."""
+
+import pytest
+
+import gymnasium as gym
+
+import smolmem.sim  # noqa: F401
+from smolmem.sim.experts import run_expert_episode
+
+
+@pytest.mark.parametrize("robot", ["SO101", "SO100"])
+@pytest.mark.parametrize("task", ["PickPlace", "CueRecall", "Conveyor"])
+def test_expert_succeeds(robot, task):
+    env = gym.make(f"smolmem/{robot}{task}-v0", image_size=64, cameras=("top",))
+    wins = sum(run_expert_episode(env, seed=s) for s in range(10))
+    env.close()
+    assert wins >= 9, f"{robot} {task}: expert succeeded {wins}/10"
+
+
+def test_cue_recall_expert_touches_the_cued_spot_for_every_cue():
+    env = gym.make("smolmem/SO101CueRecall-v0", image_size=64, cameras=("top",), num_spots=4)
+    for cue in range(4):
+        assert run_expert_episode(env, seed=7, options={"cue_index": cue})
+
+
+def test_wrong_spot_fails_the_episode():
+    from smolmem.sim.env import TwinEnv
+    from smolmem.sim.experts import CueRecallExpert
+
+    env = TwinEnv("CueRecall", image_size=64, cameras=("top",))
+    env.reset(seed=1, options={"cue_index": 0})
+    env.episode.extras["cue_index"] = 2  # mislead the expert: it now goes to spot 2
+    expert = CueRecallExpert(env)
+    info = {}
+    terminated = truncated = False
+    while not (terminated or truncated):
+        _, _, terminated, truncated, info = env.step(expert.act())
+    assert terminated and not info["is_success"]

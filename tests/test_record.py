@@ -1,0 +1,129 @@
+"""Sim datasets: LeRobot v3 round trip, resume, interruption, clear errors, video and Rerun export."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+from smolmem.cli.main import main as cli
+from smolmem.sim.record import RecordConfig, record_dataset
+
+
+def test_dataset_round_trip_with_delta_timestamps(cue_dataset):
+    ds = cue_dataset
+    assert ds.meta.total_episodes == 2 and ds.fps == 30
+    assert ds.meta.robot_type == "so101_twin"
+    assert set(ds.meta.video_keys) == {"observation.images.top", "observation.images.wrist"}
+    assert ds.meta.features["observation.state"]["names"][0] == "shoulder_pan.pos"
+    again = LeRobotDataset(ds.repo_id, root=ds.root,
+                           delta_timestamps={"action": [i / 30 for i in range(50)], "observation.images.top": [-1 / 30, 0]})
+    item = again[10]
+    assert item["action"].shape == (50, 6)
+    assert item["observation.images.top"].shape == (2, 3, 64, 64)
+    assert isinstance(item["task"], str) and "spot" in item["task"]
+    # frames hold the expert's real trajectory: the arm is still during the hold, then moves
+    ep = ds.meta.episodes[0]
+    states = np.stack([ds.hf_dataset[i]["observation.state"].numpy() for i in range(ep["dataset_from_index"],
+                                                                                       ep["dataset_to_index"])])
+    assert np.ptp(states[:60], axis=0).max() < 0.5 and np.ptp(states[70:], axis=0).max() > 5
+
+
+def test_resume_continues_the_seed_sequence(tmp_path):
+    root = tmp_path / "ds"
+    calls = []
+
+    def stop_after_two(done, total, kept):
+        calls.append(done)
+        if done == 2:
+            raise KeyboardInterrupt
+
+    cfg = RecordConfig(repo_id="local/r", root=root, task="PickPlace", episodes=3, image_size=64, cameras=("top",))
+    with pytest.raises(KeyboardInterrupt):
+        record_dataset(cfg, progress=stop_after_two)
+    assert LeRobotDataset("local/r", root=root).meta.total_episodes == 2
+    cfg.resume = True
+    ds = record_dataset(cfg)
+    assert ds.meta.total_episodes == 3
+    fresh = record_dataset(RecordConfig(repo_id="local/f", root=tmp_path / "fresh", task="PickPlace", episodes=3,
+                                        image_size=64, cameras=("top",)))
+    a = ds.hf_dataset.with_format("numpy")["observation.state"]
+    b = fresh.hf_dataset.with_format("numpy")["observation.state"]
+    np.testing.assert_allclose(np.stack(a), np.stack(b), atol=1e-5)  # same data as an uninterrupted run
+
+
+def test_ctrl_c_keeps_finished_episodes(tmp_path):
+    root = tmp_path / "ds"
+    proc = subprocess.Popen([sys.executable, "-m", "smolmem.cli.main", "sim", "record", "--task", "CueRecall",
+                             "--episodes", "30", "--repo-id", "local/c", "--root", str(root), "--image-size", "64"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.time() + 240
+    while time.time() < deadline and not (root / "meta" / "info.json").exists():
+        time.sleep(0.2)
+    time.sleep(2.0)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err.decode()[-2000:]
+    assert "--resume" in err.decode()
+    ds = LeRobotDataset("local/c", root=root)
+    n = ds.meta.total_episodes
+    assert 1 <= n < 30
+    assert len(ds) == ds.meta.total_frames and ds[len(ds) - 1]["episode_index"].item() == n - 1
+    assert not (tmp_path / "ds.partial").exists()
+
+
+def test_existing_root_and_bad_input_get_one_line_errors(tmp_path, capsys, cue_dataset):
+    assert cli(["sim", "record", "--repo-id", "local/cue", "--root", str(cue_dataset.root)]) == 2
+    err = capsys.readouterr().err
+    assert "already exists" in err and "--resume" in err and "Traceback" not in err
+    for argv, needle in [
+        (["--task", "Juggle"], "unknown task"),
+        (["--robot", "koch"], "unknown robot"),
+        (["--cameras", "top,side"], "do not exist"),
+        (["--num-spots", "1"], "at least 2 spots"),
+        (["--cue-steps", "30", "--delay-steps", "10"], "shorter than the cue"),
+        (["--root", "/proc/nope/ds"], "cannot write"),
+        (["--resume", "--root", str(tmp_path / "none")], "holds no LeRobot dataset"),
+    ]:
+        assert cli(["sim", "record", "--repo-id", "local/x", *argv]) == 2
+        err = capsys.readouterr().err
+        assert needle in err and err.count("\n") == 1, err
+    assert not (tmp_path / "none").exists()
+
+
+def test_export_video_and_rerun(cue_dataset, tmp_path):
+    import av
+
+    out = tmp_path / "ep0.mp4"
+    assert cli(["sim", "export-video", "--repo-id", "local/cue", "--root", str(cue_dataset.root), "--out", str(out)]) == 0
+    with av.open(str(out)) as c:
+        frames = sum(1 for _ in c.decode(video=0))
+        stream = c.streams.video[0]
+        assert (stream.width, stream.height) == (128, 64)  # two 64 px cameras side by side
+    assert frames == cue_dataset.meta.episodes[0]["length"]
+    rrd = tmp_path / "ep0.rrd"
+    assert cli(["sim", "view", "--repo-id", "local/cue", "--root", str(cue_dataset.root), "--save", str(rrd)]) == 0
+    assert rrd.stat().st_size > 10_000
+
+
+def test_record_state_is_written(cue_dataset):
+    state = json.loads(Path(cue_dataset.root, "meta", "smolmem_record.json").read_text())
+    assert state["task"] == "CueRecall" and state["next_seed_offset"] >= 2
+
+
+def test_package_data_ships_in_the_wheel(tmp_path):
+    """A wheel (not only an editable checkout) carries the MJCF the twins load."""
+    import zipfile
+
+    repo = Path(__file__).resolve().parents[1]
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w",
+                    str(tmp_path), str(repo)], check=True, env={**os.environ, "PIP_CONSTRAINT": ""})
+    wheel = next(tmp_path.glob("smolmem-*.whl"))
+    names = zipfile.ZipFile(wheel).namelist()
+    assert "smolmem/_data/sim/so101.xml" in names and "smolmem/_data/sim/so100.xml" in names
