@@ -1,8 +1,7 @@
 """Every task's scripted expert succeeds on seeded episodes (the full 100-episode rates are a benchmark)."""
 
-import pytest
-
 import gymnasium as gym
+import pytest
 
 import smolmem.sim  # noqa: F401
 from smolmem.sim.experts import run_expert_episode

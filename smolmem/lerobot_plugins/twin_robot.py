@@ -88,7 +88,7 @@ class SOTwin(Robot):
     @cached_property
     def observation_features(self) -> dict:
         size = self.config.image_size
-        return {**self._motors_ft, **{cam: (size, size, 3) for cam in self.config.camera_names}}
+        return {**self._motors_ft, **dict.fromkeys(self.config.camera_names, (size, size, 3))}
 
     @cached_property
     def action_features(self) -> dict:

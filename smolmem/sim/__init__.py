@@ -20,7 +20,7 @@ def env_id(robot: str, task: str) -> str:
 
 def _register() -> None:
     for robot in ROBOTS:
-        for task, cls in TASKS.items():
+        for task in TASKS:
             if env_id(robot, task) in gym.registry:
                 continue
             gym.register(

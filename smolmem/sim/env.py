@@ -57,7 +57,7 @@ class TwinEnv(gym.Env):
         self.action_space = gym.spaces.Box(low=low, high=high, dtype=np.float32)
         img = gym.spaces.Box(0, 255, shape=(image_size, image_size, 3), dtype=np.uint8)
         self.observation_space = gym.spaces.Dict({
-            "pixels": gym.spaces.Dict({c: img for c in self.camera_names}),
+            "pixels": gym.spaces.Dict(dict.fromkeys(self.camera_names, img)),
             "agent_pos": gym.spaces.Box(-np.inf, np.inf, shape=(len(MOTOR_NAMES),), dtype=np.float32),
         })
         self.rest_q = self.arm.from_lerobot(np.array(self.arm.rest_pose_deg))

@@ -25,8 +25,9 @@ TOP_CAMERA_POS = np.array([0.5, 0.0, 0.45])
 TOP_CAMERA_TARGET = np.array([0.16, 0.0, 0.0])
 
 
-def look_at_xyaxes(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
+def look_at_xyaxes(eye: np.ndarray, target: np.ndarray, up: np.ndarray | None = None) -> np.ndarray:
     """Camera `xyaxes` (image right, image up) for a camera at `eye` looking at `target`."""
+    up = np.array([0.0, 0.0, 1.0]) if up is None else up
     fwd = target - eye
     fwd = fwd / np.linalg.norm(fwd)
     right = np.cross(fwd, up)
