@@ -18,11 +18,12 @@ import tempfile
 import time
 from pathlib import Path
 
-import mujoco
+os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported
 
-import smolmem.sim  # noqa: F401
-from smolmem.sim.env import TwinEnv
-from smolmem.sim.experts import make_expert
+import mujoco  # noqa: E402
+
+from smolmem.sim.env import TwinEnv  # noqa: E402
+from smolmem.sim.experts import make_expert  # noqa: E402
 
 
 def physics_steps_per_second(robot: str, seconds: float = 2.0) -> float:

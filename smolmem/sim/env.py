@@ -112,7 +112,13 @@ class TwinEnv(gym.Env):
 
     def render_camera(self, camera: str) -> np.ndarray:
         if self._renderer is None:
-            self._renderer = mujoco.Renderer(self.model, self.image_size, self.image_size)
+            try:
+                self._renderer = mujoco.Renderer(self.model, self.image_size, self.image_size)
+            except mujoco.FatalError as err:
+                raise SmolMemError(
+                    "MuJoCo could not open an OpenGL context: on a machine without a display set MUJOCO_GL=egl "
+                    "(or osmesa) in the environment, or import smolmem before mujoco (it picks its backend at import)"
+                ) from err
             for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION,
                          mujoco.mjtRndFlag.mjRND_SKYBOX):
                 self._renderer.scene.flags[flag] = False
