@@ -53,7 +53,9 @@ def expert_frames_per_second(robot: str, task: str, image_size: int, frames: int
     return n / (time.perf_counter() - t0)
 
 
-def recording_frames_per_second(image_size: int, episodes: int = 3) -> float:
+def recording_frames_per_second(image_size: int, episodes: int = 6) -> float:
+    import lerobot.datasets.compute_stats  # noqa: F401  (import cost is not per-frame cost)
+
     from smolmem.sim.record import RecordConfig, record_dataset
 
     tmp = Path(tempfile.mkdtemp())

@@ -69,7 +69,7 @@
                 <geom name="gripper_body" type="box" pos="0 -0.02 0" size="0.022 0.022 0.02"/>
                 <geom name="fixed_jaw" class="so100_jaw" pos="0.0115 -0.075 0" size="0.0035 0.031 0.008"/>
                 <site name="tcp" pos="-0.0045 -0.094 0" xyaxes="-1 0 0 0 0 -1" size="0.004" group="4" rgba="1 0 0 1"/>
-                <camera name="wrist" pos="0 -0.02 0.04" xyaxes="-1 0 0 0 -0.342 0.94" fovy="75"/>
+                <camera name="wrist" pos="0 -0.05 0.045" xyaxes="-1 0 0 0 -0.514 0.857" fovy="75"/>
                 <body name="moving_jaw" pos="-0.0202 -0.0244 0" quat="1.34924e-11 -3.67321e-06 1 -3.67321e-06">
                   <inertial pos="-0.00161745 -0.0303473 0.000449646" quat="0.696562 0.716737 -0.0239844 -0.0227026"
                             mass="0.0202444" diaginertia="1.11265e-05 8.99651e-06 2.99548e-06"/>

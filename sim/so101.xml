@@ -71,7 +71,7 @@
                 <geom name="gripper_body" type="box" pos="0 0 -0.02" size="0.022 0.02 0.022"/>
                 <geom name="fixed_jaw" class="jaw" pos="-0.0095 0 -0.073" size="0.0035 0.009 0.031"/>
                 <site name="tcp" pos="0.0065 0 -0.094" xyaxes="1 0 0 0 -1 0" size="0.004" group="4" rgba="1 0 0 1"/>
-                <camera name="wrist" pos="0 0.04 -0.02" xyaxes="1 0 0 0 0.94 -0.342" fovy="75"/>
+                <camera name="wrist" pos="0 0.045 -0.05" xyaxes="1 0 0 0 0.857 -0.514" fovy="75"/>
                 <body name="moving_jaw" pos="0.0202 0.0188 -0.0234" quat="0.707107 0.707107 0 0">
                   <joint name="gripper" range="-0.174533 1.74533"/>
                   <inertial pos="-0.00157495 -0.0300244 0.0192755" mass="0.012"

@@ -92,19 +92,40 @@ def test_lerobot_record_with_twin_and_expert(tmp_path):
     assert np.ptp(actions[:, 0]) > 2  # the expert moved the arm
 
 
-@pytest.mark.slow
-def test_lerobot_train_then_eval_in_the_twin(cue_dataset, tmp_path):
-    out = tmp_path / "act"
+@pytest.fixture(scope="module")
+def act_checkpoint(cue_dataset, tmp_path_factory):
+    """LeRobot's ACT trained for two steps on a twin dataset by `lerobot-train` itself."""
+    out = tmp_path_factory.mktemp("act") / "run"
     _run([str(BIN / "lerobot-train"), "--policy.type=act", "--policy.pretrained_backbone_weights=null",
           "--policy.push_to_hub=false", "--policy.device=cpu", "--policy.chunk_size=10", "--policy.n_action_steps=10",
           "--policy.dim_model=64", "--policy.dim_feedforward=128", "--policy.n_encoder_layers=1",
           f"--dataset.repo_id={cue_dataset.repo_id}", f"--dataset.root={cue_dataset.root}", "--steps=2",
-          "--batch_size=2", "--num_workers=0", f"--output_dir={out}", "--save_freq=2"], cwd=tmp_path)
+          "--batch_size=2", "--num_workers=0", f"--output_dir={out}", "--save_freq=2"], cwd=out.parent)
     ckpt = out / "checkpoints" / "last" / "pretrained_model"
     assert (ckpt / "model.safetensors").is_file()
+    return ckpt
+
+
+@pytest.mark.slow
+def test_lerobot_eval_in_the_twin(act_checkpoint, tmp_path):
     eval_out = tmp_path / "eval"
-    _run([str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", "--env.type=smolmem", "--env.task=SO101CueRecall-v0",
-          "--env.image_size=64", "--eval.n_episodes=1", "--eval.batch_size=1", "--policy.device=cpu",
-          f"--output_dir={eval_out}"], cwd=tmp_path)
+    _run([str(BIN / "lerobot-eval"), f"--policy.path={act_checkpoint}", "--env.type=smolmem",
+          "--env.task=SO101CueRecall-v0", "--env.image_size=64", "--eval.n_episodes=1", "--eval.batch_size=1",
+          "--policy.device=cpu", f"--output_dir={eval_out}"], cwd=tmp_path)
     info = json.loads((eval_out / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 1 and 0.0 <= info["overall"]["pc_success"] <= 100.0
+
+
+@pytest.mark.slow
+def test_lerobot_rollout_drives_the_twin(act_checkpoint, tmp_path):
+    proc = _run([str(BIN / "lerobot-rollout"), "--robot.type=so101_twin", "--robot.id=ro", "--robot.task=CueRecall",
+                 "--robot.image_size=64", f"--policy.path={act_checkpoint}", "--policy.device=cpu", "--duration=2",
+                 "--task=touch the spot that lit up", "--strategy.type=base"], cwd=tmp_path)
+    assert "Rollout finished" in proc.stdout + proc.stderr
+
+
+@pytest.mark.slow
+def test_lerobot_teleoperate_twin_with_expert(tmp_path):
+    proc = _run([str(BIN / "lerobot-teleoperate"), "--robot.type=so100_twin", "--robot.id=tt",
+                 "--robot.image_size=64", "--teleop.type=smolmem_expert", "--teleop_time_s=2", "--fps=30"], cwd=tmp_path)
+    assert "Teleop loop time" in proc.stdout + proc.stderr

@@ -35,7 +35,8 @@ def test_dataset_round_trip_with_delta_timestamps(cue_dataset):
     assert np.ptp(states[:60], axis=0).max() < 0.5 and np.ptp(states[70:], axis=0).max() > 5
 
 
-def test_resume_continues_the_seed_sequence(tmp_path):
+@pytest.mark.parametrize("commit_every", [1, 10])
+def test_resume_continues_the_seed_sequence(tmp_path, commit_every):
     root = tmp_path / "ds"
     calls = []
 
@@ -44,7 +45,8 @@ def test_resume_continues_the_seed_sequence(tmp_path):
         if done == 2:
             raise KeyboardInterrupt
 
-    cfg = RecordConfig(repo_id="local/r", root=root, task="PickPlace", episodes=3, image_size=64, cameras=("top",))
+    cfg = RecordConfig(repo_id="local/r", root=root, task="PickPlace", episodes=3, image_size=64, cameras=("top",),
+                       commit_every=commit_every)
     with pytest.raises(KeyboardInterrupt):
         record_dataset(cfg, progress=stop_after_two)
     assert LeRobotDataset("local/r", root=root).meta.total_episodes == 2
@@ -63,10 +65,11 @@ def test_ctrl_c_keeps_finished_episodes(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "smolmem.cli.main", "sim", "record", "--task", "CueRecall",
                              "--episodes", "30", "--repo-id", "local/c", "--root", str(root), "--image-size", "64"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    first_video = Path("videos/observation.images.top/chunk-000/file-000.mp4")
     deadline = time.time() + 240
-    while time.time() < deadline and not (root / "meta" / "info.json").exists():
+    while time.time() < deadline and not any((r / first_video).exists() for r in (root, tmp_path / "ds.partial")):
         time.sleep(0.2)
-    time.sleep(2.0)
+    time.sleep(1.0)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err.decode()[-2000:]
@@ -127,3 +130,20 @@ def test_package_data_ships_in_the_wheel(tmp_path):
     wheel = next(tmp_path.glob("smolmem-*.whl"))
     names = zipfile.ZipFile(wheel).namelist()
     assert "smolmem/_data/sim/so101.xml" in names and "smolmem/_data/sim/so100.xml" in names
+
+
+def test_push_without_hub_access_is_a_clear_error_and_keeps_the_dataset(cue_dataset, monkeypatch):
+    from smolmem.cli.sim import _push
+    from smolmem.errors import SmolMemError
+
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    with pytest.raises(SmolMemError, match="could not push.*complete at"):
+        _push(cue_dataset, private=False)
+    assert LeRobotDataset(cue_dataset.repo_id, root=cue_dataset.root).meta.total_episodes == 2
+
+
+def test_demo_main_job(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert cli(["demo", "--episodes", "1", "--output", str(out)]) == 0
+    assert (out / "episode_0.mp4").stat().st_size > 1000
+    assert LeRobotDataset("smolmem/demo_so101", root=out / "dataset").meta.total_episodes == 1

@@ -24,6 +24,8 @@ def add_parser(sub) -> None:
                      help="dataset folder (default: $HF_LEROBOT_HOME/USER/NAME, as LeRobot)")
     rec.add_argument("--seed", type=int, default=0, help="episode i uses seed SEED+i (default 0)")
     rec.add_argument("--resume", action="store_true", help="add episodes to an existing dataset at --root")
+    rec.add_argument("--commit-every", type=int, default=10,
+                     help="episodes between commits to disk (default 10; Ctrl-C always keeps finished episodes)")
     rec.add_argument("--push", action="store_true", help="push the dataset to the Hugging Face Hub when done")
     rec.add_argument("--private", action="store_true", help="with --push: create a private dataset repo")
     rec.set_defaults(func=cmd_record)
@@ -122,6 +124,7 @@ def cmd_record(args) -> int:
         repo_id=args.repo_id, root=root, robot=args.robot, task=args.task, episodes=args.episodes,
         image_size=args.image_size, cameras=_cameras(args), seed=args.seed,
         domain_randomization=not args.no_randomization, resume=args.resume, task_kwargs=_task_kwargs(args),
+        commit_every=max(1, args.commit_every),
     )
     bar = tqdm(total=args.episodes, desc=f"recording {args.robot} {args.task}", unit="ep")
     skipped = 0

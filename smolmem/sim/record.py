@@ -1,10 +1,10 @@
 """Records scripted-expert demonstrations from a twin into a LeRobotDataset v3 (resumable, crash-safe).
 
 Episode i always uses seed `seed + i`, so a run that was interrupted and resumed produces the same
-dataset as one that was not. Each episode is committed (parquet footers and metadata flushed) before
-the next starts; an interruption loses at most the episode in progress. A new dataset is built under
-`<root>.partial` and renamed to `<root>` once its first episode is committed, so a failed first
-episode leaves nothing behind.
+dataset as one that was not. Finished episodes are committed (parquet footers and metadata flushed)
+every `commit_every` episodes and whenever the run stops, Ctrl-C included, so an interruption loses at
+most the episode in progress. A new dataset is built under `<root>.partial` and renamed to `<root>` at
+its first commit, so a run that stops before finishing one episode leaves nothing behind.
 """
 
 from __future__ import annotations
@@ -51,6 +51,9 @@ class RecordConfig:
     domain_randomization: bool = True
     resume: bool = False
     keep_failures: bool = False
+    # Episodes between commits (parquet footers + metadata on disk). A Ctrl-C always keeps every finished
+    # episode; a hard kill (power loss, SIGKILL) can lose at most the episodes since the last commit.
+    commit_every: int = 10
     task_kwargs: dict | None = None
 
 
@@ -104,6 +107,16 @@ def record_dataset(cfg: RecordConfig, progress: Callable[[int, int, bool], None]
         attempt = int(_read_record_state(root).get("next_seed_offset", done))
         del existing
     partial = root.with_name(root.name + ".partial")
+    ds = None
+
+    def commit() -> None:
+        nonlocal ds
+        ds.finalize()
+        _write_record_state(ds.root, cfg, attempt)
+        if ds.root == partial:
+            partial.rename(root)
+        ds = None
+
     try:
         while done < cfg.episodes:
             frames, success = _run_episode(env, cfg.seed + attempt)
@@ -113,25 +126,26 @@ def record_dataset(cfg: RecordConfig, progress: Callable[[int, int, bool], None]
                 if progress:
                     progress(done, cfg.episodes, False)
                 continue
-            with _interrupts_deferred():  # a Ctrl-C during the commit lands after it
-                if done == 0 and not root.exists():
+            with _interrupts_deferred():  # a Ctrl-C while an episode is written lands after it
+                if ds is None and not root.exists():
                     shutil.rmtree(partial, ignore_errors=True)
                     ds = LeRobotDataset.create(cfg.repo_id, fps=SIM_FPS, features=features, root=partial,
                                                robot_type=f"{arm.name}_twin", use_videos=True)
-                else:
+                elif ds is None:
                     ds = LeRobotDataset.resume(cfg.repo_id, root=root)
                 for frame in frames:
                     ds.add_frame(frame)
                 ds.save_episode()
-                ds.finalize()
-                _write_record_state(ds.root, cfg, attempt)
-                if ds.root == partial:
-                    partial.rename(root)
-            done += 1
+                done += 1
+                if done % cfg.commit_every == 0 or done == cfg.episodes:
+                    commit()
             if progress:
                 progress(done, cfg.episodes, True)
     finally:
         env.close()
+        if ds is not None:  # interrupted or failed: keep every episode saved so far
+            with _interrupts_deferred():
+                commit()
         shutil.rmtree(partial, ignore_errors=True)
     return LeRobotDataset(cfg.repo_id, root=root)
 

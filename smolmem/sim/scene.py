@@ -21,8 +21,8 @@ SUBSTEPS = 16  # 30 fps control on a 1/480 s physics step
 # Arm base sits at the origin, reaching along +x. The SO-100 MJCF reaches along -y, so it is yawed.
 _ARM_MOUNT_QUAT = {"so101": [1.0, 0.0, 0.0, 0.0], "so100": [0.7071068, 0.0, 0.0, 0.7071068]}
 
-TOP_CAMERA_POS = np.array([0.5, 0.0, 0.45])
-TOP_CAMERA_TARGET = np.array([0.16, 0.0, 0.0])
+TOP_CAMERA_POS = np.array([0.40, 0.0, 0.55])
+TOP_CAMERA_TARGET = np.array([0.10, 0.0, 0.0])
 
 
 def look_at_xyaxes(eye: np.ndarray, target: np.ndarray, up: np.ndarray | None = None) -> np.ndarray:
@@ -93,7 +93,7 @@ def new_scene_spec(arm: ArmSpec, image_size: int) -> mujoco.MjSpec:
 
 
 def _add_top_camera(world: mujoco.MjsBody) -> None:
-    cam = world.add_camera(name="top", pos=TOP_CAMERA_POS.tolist(), fovy=52.0)
+    cam = world.add_camera(name="top", pos=TOP_CAMERA_POS.tolist(), fovy=50.0)
     cam.alt.type = mujoco.mjtOrientation.mjORIENTATION_XYAXES
     cam.alt.xyaxes = look_at_xyaxes(TOP_CAMERA_POS, TOP_CAMERA_TARGET).tolist()
 
