@@ -21,6 +21,7 @@ def test_registered_env_observation_and_action(env_id):
         assert img.shape == (64, 64, 3) and img.dtype == np.uint8 and img.std() > 5  # a real rendered image
     assert obs["agent_pos"].dtype == np.float32 and obs["agent_pos"].shape == (6,)
     assert isinstance(env.unwrapped.task_description, str) and env.unwrapped.task_description
+    assert env.unwrapped.task == env.unwrapped.task_description == info["task"]
     assert obs in env.observation_space
     obs2, reward, terminated, truncated, info = env.step(obs["agent_pos"])
     assert "is_success" in info
@@ -92,14 +93,14 @@ def test_cue_recall_frames_identical_after_cue_whatever_the_cue():
 def test_cue_index_option_changes_nothing_else():
     env = TwinEnv("CueRecall", image_size=64)
     env.reset(seed=5, options={"cue_index": 0})
-    spots0, instr0 = env.task.spots.copy(), env.instruction
+    spots0, instr0 = env.task_spec.spots.copy(), env.instruction
     env.reset(seed=5, options={"cue_index": 2})
-    np.testing.assert_array_equal(spots0, env.task.spots)
-    assert instr0 == env.instruction and env.task.cue_index == 2
+    np.testing.assert_array_equal(spots0, env.task_spec.spots)
+    assert instr0 == env.instruction and env.task_spec.cue_index == 2
     cues = set()
     for s in range(12):
         env.reset(seed=s)
-        cues.add(env.task.cue_index)
+        cues.add(env.task_spec.cue_index)
     assert cues == {0, 1, 2}  # drawn from the seed when not given
 
 
@@ -140,8 +141,17 @@ def test_conveyor_cube_moves_at_constant_speed():
     env = TwinEnv("Conveyor", image_size=64, cameras=("top",))
     env.reset(seed=2)
     v = env.episode.extras["velocity"][1]
-    y0 = env.data.xpos[env.task.cube_body][1]
+    y0 = env.data.xpos[env.task_spec.cube_body][1]
     for _ in range(30):
         env.step(env.arm.to_lerobot(env.rest_q))
-    y1 = env.data.xpos[env.task.cube_body][1]
+    y1 = env.data.xpos[env.task_spec.cube_body][1]
     assert y1 - y0 == pytest.approx(v * 1.0, rel=0.05)
+
+
+def test_vector_env_exposes_instruction_and_time_limit_as_lerobot_reads_them():
+    envs = gym.vector.SyncVectorEnv([lambda: gym.make("smolmem/SO100CueRecall-v0", image_size=64)] * 2)
+    envs.reset(seed=0)
+    assert all(isinstance(t, str) and "spot" in t for t in envs.call("task"))
+    assert list(envs.call("task_description")) == list(envs.call("task"))
+    assert envs.call("_max_episode_steps")[0] == 10 + 60 + 90
+    envs.close()

@@ -36,20 +36,20 @@ class TwinEnv(gym.Env):
         if unknown or not cameras:
             raise SmolMemError(f"camera(s) {unknown or cameras} do not exist on the twin: choose from {CAMERAS}")
         self.arm = get_arm(robot)
-        self.task: Task = TASKS[task](**task_kwargs)
+        self.task_spec: Task = TASKS[task](**task_kwargs)
         self.task_name = task
         self.image_size = image_size
         self.camera_names = tuple(cameras)
         self.render_mode = render_mode
 
         spec = new_scene_spec(self.arm, image_size)
-        self.task.build(spec)
+        self.task_spec.build(spec)
         self.handles = compile_scene(spec)
         self.model = self.handles.model
         self.data = mujoco.MjData(self.model)
-        self.task.bind(self.model)
+        self.task_spec.bind(self.model)
         self.randomizer = AppearanceRandomizer(self.handles, RandomizationConfig(enabled=domain_randomization))
-        self.max_episode_steps = max_episode_steps or self.task.max_steps
+        self.max_episode_steps = max_episode_steps or self.task_spec.max_steps
         self._max_episode_steps = self.max_episode_steps  # read by lerobot-eval through env.call
         self._renderer: mujoco.Renderer | None = None
 
@@ -70,6 +70,10 @@ class TwinEnv(gym.Env):
     def task_description(self) -> str:
         return self.instruction
 
+    @property
+    def task(self) -> str:
+        return self.instruction
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         episode_seed = int(self.np_random.integers(2**31 - 1))
@@ -78,7 +82,7 @@ class TwinEnv(gym.Env):
         self.data.qpos[self.handles.arm_qpos] = self.rest_q
         self.data.ctrl[:] = self.rest_q
         self.randomizer.apply(np.random.default_rng(appearance_seq))
-        self.episode = self.task.reset(self.model, self.data, np.random.default_rng(layout_seq),
+        self.episode = self.task_spec.reset(self.model, self.data, np.random.default_rng(layout_seq),
                                        np.random.default_rng(cue_seq), options or {})
         self.instruction = self.episode.instruction
         self.step_count = 0
@@ -89,16 +93,16 @@ class TwinEnv(gym.Env):
         action = np.asarray(action, dtype=np.float32).reshape(-1)
         if action.shape != (len(MOTOR_NAMES),):
             raise SmolMemError(f"action must have {len(MOTOR_NAMES)} values {MOTOR_NAMES}, got shape {action.shape}")
-        if self.task.hold_pose(self.step_count):
+        if self.task_spec.hold_pose(self.step_count):
             ctrl = self.rest_q
         else:
             ctrl = self.arm.from_lerobot(np.clip(action, self.action_space.low, self.action_space.high))
         self.data.ctrl[:] = ctrl
-        self.task.before_step(self.model, self.data, self.step_count)
+        self.task_spec.before_step(self.model, self.data, self.step_count)
         mujoco.mj_step(self.model, self.data, nstep=SUBSTEPS)
         self.step_count += 1
-        self.task.before_step(self.model, self.data, self.step_count)
-        success, failed = self.task.evaluate(self.model, self.data, self.tcp_position())
+        self.task_spec.before_step(self.model, self.data, self.step_count)
+        success, failed = self.task_spec.evaluate(self.model, self.data, self.tcp_position())
         terminated = success or failed
         truncated = self.step_count >= self.max_episode_steps
         return self._observation(), float(success), terminated, truncated, self._info(success)

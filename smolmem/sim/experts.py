@@ -59,7 +59,7 @@ class WaypointExpert:
     def act(self) -> np.ndarray:
         """Action for the env's current step, in LeRobot units."""
         env = self.env
-        if env.task.hold_pose(env.step_count) or self._seg >= len(self._segments):
+        if env.task_spec.hold_pose(env.step_count) or self._seg >= len(self._segments):
             if self._seg >= len(self._segments):
                 return self._action(self._q, self._from[2])
             return env.arm.to_lerobot(env.rest_q)
