@@ -103,16 +103,22 @@ class MemoryStream(nn.Module):
 
     def forward(self, current: Tensor, entries: Tensor | None, times: Tensor | None,
                 entry_mask: Tensor | None = None) -> Tensor:
+        """current (B, N, D); entries (B, L, M, D) with times (B, L) and token mask (B, L, M)."""
         if entries is None or entries.shape[1] == 0:
             return current  # an empty bank passes the current tokens through (MemoryVLA, OpenVLA branch)
         keys, values = self.keys_values(entries, times)
-        key_mask = None
-        if entry_mask is not None:
-            key_mask = entry_mask[:, :, None].expand(-1, -1, entries.shape[2]).reshape(entries.shape[0], -1)
+        key_mask = None if entry_mask is None else entry_mask.reshape(entries.shape[0], -1)  # (B, L, N) -> (B, L*N)
+        has_memory = None
+        if key_mask is not None:
+            has_memory = key_mask.any(dim=1)
+            key_mask = key_mask | ~has_memory[:, None]  # an all-masked row would give NaN; it is replaced below
         x = current
         for block in self.blocks:
             x = block(x, keys, values, key_mask)
-        return self.fusion(current, x)
+        fused = self.fusion(current, x)
+        if has_memory is not None:
+            fused = torch.where(has_memory[:, None, None], fused, current)  # nothing valid yet: pass through
+        return fused
 
 
 @dataclass
@@ -121,6 +127,10 @@ class BankState:
 
     entries: dict[str, Tensor] = field(default_factory=dict)
     times: Tensor | None = None
+    masks: dict[str, Tensor] = field(default_factory=dict)  # (B, L, N) True for real tokens
+
+    def mask(self, name: str) -> Tensor | None:
+        return self.masks.get(name)
 
     def __len__(self) -> int:
         return 0 if self.times is None else self.times.shape[1]
@@ -128,6 +138,7 @@ class BankState:
     def to_tensors(self) -> dict[str, Tensor]:
         """Flat tensors for safetensors (a server keeps one bank per robot)."""
         out = {f"entries.{k}": v.contiguous() for k, v in self.entries.items()}
+        out.update({f"masks.{k}": v.contiguous() for k, v in self.masks.items()})
         if self.times is not None:
             out["times"] = self.times.contiguous()
         return out
@@ -135,32 +146,41 @@ class BankState:
     @classmethod
     def from_tensors(cls, tensors: dict[str, Tensor]) -> BankState:
         entries = {k.split(".", 1)[1]: v for k, v in tensors.items() if k.startswith("entries.")}
-        return cls(entries=entries, times=tensors.get("times"))
+        masks = {k.split(".", 1)[1]: v.bool() for k, v in tensors.items() if k.startswith("masks.")}
+        return cls(entries=entries, times=tensors.get("times"), masks=masks)
 
 
 @torch.no_grad()
 def append_and_consolidate(state: BankState, new: dict[str, Tensor], t: Tensor, capacity: int,
-                           mode: str = "merge") -> BankState:
-    """Write one step (tokens (B, N, D) per stream, timestep (B,)) and consolidate down to `capacity`."""
+                           mode: str = "merge", masks: dict[str, Tensor] | None = None) -> BankState:
+    """Write one step (tokens (B, N, D) per stream, timestep (B,), optional token masks (B, N)) and
+    consolidate down to `capacity` entries."""
     if mode not in ("merge", "fifo"):
         raise ValueError(f"consolidation must be 'merge' or 'fifo', got {mode!r}")
-    entries = {}
+    entries, out_masks = {}, {}
     for name, tokens in new.items():
         item = tokens.detach().clone().unsqueeze(1)
         old = state.entries.get(name)
         entries[name] = item if old is None else torch.cat([old, item], dim=1)
+        m = (masks or {}).get(name)
+        m = torch.ones(tokens.shape[:2], dtype=torch.bool, device=tokens.device) if m is None else m.bool()
+        old_m = state.masks.get(name)
+        if old_m is None and old is not None:
+            old_m = torch.ones(old.shape[:3], dtype=torch.bool, device=tokens.device)
+        out_masks[name] = m[:, None] if old_m is None else torch.cat([old_m, m[:, None]], dim=1)
     t = t.detach().to(torch.float32).unsqueeze(1)
     times = t if state.times is None else torch.cat([state.times, t], dim=1)
     while times.shape[1] > capacity:
         if mode == "fifo":
             entries = {k: v[:, 1:] for k, v in entries.items()}
+            out_masks = {k: v[:, 1:] for k, v in out_masks.items()}
             times = times[:, 1:]
             continue
-        entries, times = _merge_most_similar_adjacent(entries, times)
-    return BankState(entries=entries, times=times)
+        entries, out_masks, times = _merge_most_similar_adjacent(entries, out_masks, times)
+    return BankState(entries=entries, times=times, masks=out_masks)
 
 
-def _merge_most_similar_adjacent(entries: dict[str, Tensor], times: Tensor) -> tuple[dict[str, Tensor], Tensor]:
+def _merge_most_similar_adjacent(entries: dict[str, Tensor], masks: dict[str, Tensor], times: Tensor):
     """Average the adjacent pair with the highest mean token cosine (summed over streams); keep the earlier time."""
     b, length = times.shape
     sims = torch.zeros(b, length - 1, device=times.device)
@@ -169,10 +189,13 @@ def _merge_most_similar_adjacent(entries: dict[str, Tensor], times: Tensor) -> t
     pair = sims.argmax(dim=1)  # (B,) index i: merge entries i and i+1
     idx = torch.arange(length, device=times.device).expand(b, length)
     keep = idx != (pair + 1)[:, None]  # drop the second of the pair
-    out = {}
+    rows = torch.arange(b, device=times.device)
+    out, out_masks = {}, {}
     for name, v in entries.items():
         merged = v.clone()
-        rows = torch.arange(b, device=v.device)
         merged[rows, pair] = 0.5 * (v[rows, pair] + v[rows, pair + 1])
         out[name] = merged[keep].view(b, length - 1, *v.shape[2:])
-    return out, times[keep].view(b, length - 1)
+        m = masks[name].clone()
+        m[rows, pair] = m[rows, pair] | m[rows, pair + 1]
+        out_masks[name] = m[keep].view(b, length - 1, *m.shape[2:])
+    return out, out_masks, times[keep].view(b, length - 1)

@@ -1,0 +1,5 @@
+"""The SmolMem policy: backbone, action expert, memory bank, world model, and its LeRobot registration."""
+
+from smolmem.policy.configuration_smolmem import SmolMemConfig
+
+__all__ = ["SmolMemConfig"]

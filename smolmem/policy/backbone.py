@@ -1,0 +1,174 @@
+"""Frozen, layer-skipped vision-language backbones behind one interface.
+
+Every backbone turns images, the state token and instruction tokens into a prefix and returns what the
+rest of the policy needs: the prefix keys/values of each kept language-model layer (for the action
+expert's cross-attention), 64 visual tokens per camera frame (the perceptual stream and the world
+model's distillation targets) and one cognitive token (the hidden state of the last instruction
+token, which has seen the images and the instruction). Prefix order: images, state, instruction.
+
+- `tiny`: random weights, for unit tests.
+- `nano`: EfficientNet-Lite0 (ImageNet) whose 8x8 grid at 256 px gives 64 tokens, and SmolLM2-135M-
+  Instruct cut to its first 15 of 30 layers, with its real tokenizer; both install offline from PyPI.
+- `smolvlm2`: SmolVLM2-500M-Video-Instruct through transformers (`backbone_smolvlm2.py`).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+logger = logging.getLogger(__name__)
+
+TOKENS_PER_FRAME = 64
+
+
+@dataclass
+class PrefixEncoding:
+    layer_kv: list[tuple[Tensor, Tensor]]  # per kept LM layer: (B, kv_heads, T, head_dim) keys and values
+    prefix_mask: Tensor  # (B, T) True where a prefix position is real
+    visual_features: Tensor  # (B, C, 64, feature_dim): frozen vision features (world-model targets)
+    visual_tokens: Tensor  # (B, C, 64, hidden): after the connector, as fed to the LM
+    camera_mask: Tensor  # (B, C) True where the camera was present
+    cognitive: Tensor  # (B, hidden)
+
+
+class Backbone(nn.Module):
+    """Shared prefix logic; subclasses provide `vision_features`, `connector`, `lm` and `tokenizer`."""
+
+    feature_dim: int
+    lm: nn.Module
+
+    @property
+    def hidden(self) -> int:
+        return self.lm.config.hidden_size
+
+    @property
+    def num_layers(self) -> int:
+        return len(self.lm.layers)
+
+    @property
+    def kv_heads(self) -> int:
+        return self.lm.config.num_key_value_heads
+
+    @property
+    def head_dim(self) -> int:
+        cfg = self.lm.config
+        return getattr(cfg, "head_dim", None) or cfg.hidden_size // cfg.num_attention_heads
+
+    @property
+    def heads(self) -> int:
+        return self.lm.config.num_attention_heads
+
+    def vision_features(self, images: Tensor) -> Tensor:
+        """(N, 3, H, W) in [0, 1] -> (N, 64, feature_dim), frozen."""
+        raise NotImplementedError
+
+    def embed_language(self, ids: Tensor) -> Tensor:
+        return self.lm.embed_tokens(ids)
+
+    def freeze(self) -> None:
+        for module in self.frozen_modules():
+            module.requires_grad_(False)
+            module.eval()
+
+    def frozen_modules(self) -> list[nn.Module]:
+        return [self.lm]
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        for module in self.frozen_modules():
+            module.eval()  # frozen parts stay in eval mode (dropout, batch norm)
+        return self
+
+    def encode(self, images: Tensor, camera_mask: Tensor, state_token: Tensor, lang_ids: Tensor,
+               lang_mask: Tensor, features: Tensor | None = None) -> PrefixEncoding:
+        """images (B, C, 3, H, W) in [0, 1]; state_token (B, hidden); lang (B, L). `features` skips the vision tower."""
+        b, c = camera_mask.shape
+        if features is None:
+            with torch.no_grad():
+                features = self.vision_features(images.flatten(0, 1)).reshape(b, c, TOKENS_PER_FRAME, -1)
+        tokens = self.connector(features)
+        lang = self.embed_language(lang_ids)
+        embeds = torch.cat([tokens.flatten(1, 2), state_token[:, None], lang], dim=1)
+        vis_mask = camera_mask[:, :, None].expand(b, c, TOKENS_PER_FRAME).reshape(b, -1)
+        mask = torch.cat([vis_mask, torch.ones(b, 1, dtype=torch.bool, device=embeds.device), lang_mask.bool()], 1)
+        out = self.lm(inputs_embeds=embeds.to(self.lm_dtype), attention_mask=mask.long(), use_cache=True)
+        cache = out.past_key_values
+        layer_kv = [(cache.layers[i].keys, cache.layers[i].values) for i in range(self.num_layers)]
+        last = c * TOKENS_PER_FRAME + lang_mask.long().sum(1)  # last instruction token (or the state token)
+        cognitive = out.last_hidden_state[torch.arange(b, device=embeds.device), last]
+        return PrefixEncoding(layer_kv, mask, features, tokens, camera_mask, cognitive.float())
+
+    @property
+    def lm_dtype(self) -> torch.dtype:
+        return next(self.lm.parameters()).dtype
+
+
+def _cut_layers(lm: nn.Module, keep: int) -> None:
+    """Keep the first `keep` decoder layers (SmolVLA keeps L/2)."""
+    lm.layers = lm.layers[:keep]
+    lm.config.num_hidden_layers = keep
+    if hasattr(lm.config, "layer_types") and lm.config.layer_types:
+        lm.config.layer_types = lm.config.layer_types[:keep]
+
+
+class TinyBackbone(Backbone):
+    """Random weights at toy size: the same interface for unit tests (not for real training)."""
+
+    VOCAB = 256 + 4  # bytes + pad/bos/eos/unk
+
+    def __init__(self, vlm_layers: int = 4, hidden: int = 64):
+        super().__init__()
+        from transformers import LlamaConfig, LlamaModel
+
+        self.feature_dim = 32
+        self.vision = nn.Sequential(
+            nn.Conv2d(3, 16, 4, stride=4), nn.GELU(), nn.Conv2d(16, self.feature_dim, 2, stride=2), nn.GELU(),
+            nn.AdaptiveAvgPool2d(8),
+        )
+        cfg = LlamaConfig(hidden_size=hidden, num_hidden_layers=vlm_layers, num_attention_heads=4, num_key_value_heads=2,
+                          intermediate_size=2 * hidden, vocab_size=self.VOCAB, max_position_embeddings=1024)
+        self.lm = LlamaModel(cfg)
+        _cut_layers(self.lm, max(1, vlm_layers // 2))
+        self.connector = nn.Linear(self.feature_dim, hidden)
+        self.freeze()
+
+    def frozen_modules(self) -> list[nn.Module]:
+        return [self.lm, self.vision]
+
+    def vision_features(self, images: Tensor) -> Tensor:
+        return self.vision(images * 2 - 1).flatten(2).transpose(1, 2)
+
+
+class NanoBackbone(Backbone):
+    """EfficientNet-Lite0 + SmolLM2-135M-Instruct (first 15 of 30 layers), both pretrained and offline."""
+
+    IMAGE_SIZE = 256
+
+    def __init__(self, vlm_layers: int | None = None):
+        super().__init__()
+        from smolmem.policy.nano_parts import load_efficientnet_lite0, load_smollm2
+
+        self.vision = load_efficientnet_lite0()
+        self.feature_dim = 1280
+        lm = load_smollm2()
+        _cut_layers(lm, vlm_layers or lm.config.num_hidden_layers // 2)
+        self.lm = lm
+        self.connector = nn.Sequential(nn.Linear(self.feature_dim, self.hidden), nn.GELU(),
+                                       nn.Linear(self.hidden, self.hidden))
+        self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1), persistent=False)
+        self.freeze()
+
+    def frozen_modules(self) -> list[nn.Module]:
+        return [self.lm, self.vision]
+
+    def vision_features(self, images: Tensor) -> Tensor:
+        if images.shape[-1] != self.IMAGE_SIZE or images.shape[-2] != self.IMAGE_SIZE:
+            images = F.interpolate(images, size=(self.IMAGE_SIZE, self.IMAGE_SIZE), mode="bilinear", align_corners=False)
+        x = self.vision.extract_features((images - self.mean) / self.std)  # (N, 1280, 8, 8)
+        return x.flatten(2).transpose(1, 2)

@@ -1,0 +1,139 @@
+"""`SmolMemConfig`: LeRobot policy config `--policy.type=smolmem` (backbone, expert, memory, world model)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
+from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig
+
+BACKBONES = ("smolvlm2", "nano", "tiny")
+
+
+@PreTrainedConfig.register_subclass("smolmem")
+@dataclass
+class SmolMemConfig(PreTrainedConfig):
+    # Input / output structure
+    n_obs_steps: int = 1
+    chunk_size: int = 50
+    n_action_steps: int = 50
+    normalization_mapping: dict[str, NormalizationMode] = field(default_factory=lambda: {
+        "VISUAL": NormalizationMode.IDENTITY, "STATE": NormalizationMode.MEAN_STD, "ACTION": NormalizationMode.MEAN_STD,
+    })
+    # Cameras that may be absent at run time; they are masked out explicitly (never zero-filled).
+    optional_cameras: list[str] = field(default_factory=list)
+
+    # Backbone: smolvlm2 (SmolVLM2-500M, Hub), nano (offline PyPI parts, CPU default) or tiny (tests)
+    backbone: str = "nano"
+    vlm_model_name: str = "HuggingFaceTB/SmolVLM2-500M-Video-Instruct"
+    vlm_layers: int | None = None  # kept LM layers; default half of the model's
+    image_size: int = 256
+    tokenizer_max_length: int = 48
+
+    # Action expert and flow matching
+    expert_width_multiplier: float = 0.75
+    self_attn_every_n_layers: int = 2
+    num_steps: int = 10  # Euler steps at inference
+    time_beta_alpha: float = 1.5
+    time_beta_beta: float = 1.0
+
+    # Perceptual-Cognitive Memory Bank
+    use_memory: bool = True
+    perceptual_memory: bool = True
+    cognitive_memory: bool = True
+    memory_capacity: int = 16
+    memory_consolidation: str = "merge"  # merge | fifo
+    memory_fusion: str = "gate"  # gate | add
+    timestep_encoding: bool = True
+    memory_dim: int = 256
+    memory_heads: int = 4
+    memory_layers: int = 2
+    memory_write_fused: bool = False
+    # Training sees groups of `memory_group_size` sorted frames of one episode, `memory_group_stride` apart.
+    memory_group_size: int = 8
+    memory_group_stride: int = 5
+    # At inference, write memory every `observe_every` calls of select_action (1 = every frame).
+    observe_every: int = 1
+
+    # Tiny latent world model
+    use_world_model: bool = True
+    world_model_horizon: int = 8
+    world_model_dim: int = 256
+    world_model_layers: int = 4
+    world_model_path: str | None = None  # stage-1 checkpoint whose world model is loaded and frozen
+    training_stage: str = "policy"  # "world_model" (stage 1) or "policy" (stage 2)
+
+    # Optimiser (SmolVLA's defaults)
+    optimizer_lr: float = 1e-4
+    optimizer_betas: tuple[float, float] = (0.9, 0.95)
+    optimizer_eps: float = 1e-8
+    optimizer_weight_decay: float = 1e-10
+    optimizer_grad_clip_norm: float = 10.0
+    scheduler_warmup_steps: int = 1000
+    scheduler_decay_steps: int = 30000
+    scheduler_decay_lr: float = 2.5e-6
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.backbone not in BACKBONES:
+            raise ValueError(f"--policy.backbone must be one of {BACKBONES}, got {self.backbone!r}")
+        if not 10 <= self.chunk_size <= 50 and self.backbone != "tiny":
+            raise ValueError(f"--policy.chunk_size must be between 10 and 50, got {self.chunk_size}")
+        if self.n_action_steps > self.chunk_size:
+            raise ValueError(f"n_action_steps ({self.n_action_steps}) cannot exceed chunk_size ({self.chunk_size})")
+        if self.memory_consolidation not in ("merge", "fifo"):
+            raise ValueError("--policy.memory_consolidation must be 'merge' or 'fifo'")
+        if self.memory_fusion not in ("gate", "add"):
+            raise ValueError("--policy.memory_fusion must be 'gate' or 'add'")
+        if self.training_stage not in ("world_model", "policy"):
+            raise ValueError("--policy.training_stage must be 'world_model' or 'policy'")
+        if self.training_stage == "world_model" and not self.use_world_model:
+            raise ValueError("training_stage=world_model needs use_world_model=true")
+
+    @property
+    def memory_on(self) -> bool:
+        return self.use_memory and (self.perceptual_memory or self.cognitive_memory)
+
+    @property
+    def group_offsets(self) -> list[int]:
+        """Frame offsets (<= 0) of one training sample's group, oldest first."""
+        if self.training_stage == "world_model":
+            return [0]
+        if not self.memory_on:
+            return [0]
+        g, s = self.memory_group_size, self.memory_group_stride
+        return [-(g - 1 - i) * s for i in range(g)]
+
+    @property
+    def observation_delta_indices(self) -> list[int]:
+        if self.training_stage == "world_model":
+            return [0, self.world_model_horizon]
+        return self.group_offsets
+
+    @property
+    def action_delta_indices(self) -> list[int]:
+        start = self.group_offsets[0]
+        return list(range(start, self.chunk_size))
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None
+
+    def validate_features(self) -> None:
+        if not self.image_features:
+            raise ValueError("SmolMem needs at least one camera (observation.images.<name>) in the dataset")
+        if self.action_feature is None:
+            raise ValueError("SmolMem needs an 'action' feature")
+
+    def get_optimizer_preset(self) -> AdamWConfig:
+        return AdamWConfig(lr=self.optimizer_lr, betas=self.optimizer_betas, eps=self.optimizer_eps,
+                           weight_decay=self.optimizer_weight_decay, grad_clip_norm=self.optimizer_grad_clip_norm)
+
+    def get_scheduler_preset(self) -> CosineDecayWithWarmupSchedulerConfig:
+        return CosineDecayWithWarmupSchedulerConfig(peak_lr=self.optimizer_lr, decay_lr=self.scheduler_decay_lr,
+                                                    num_warmup_steps=self.scheduler_warmup_steps,
+                                                    num_decay_steps=self.scheduler_decay_steps)
+
+    @property
+    def camera_keys(self) -> list[str]:
+        return [k for k, f in self.input_features.items() if f.type is FeatureType.VISUAL]

@@ -1,0 +1,356 @@
+"""`SmolMemPolicy`: a SmolVLA-shaped VLA with a Perceptual-Cognitive Memory Bank and a tiny latent world model.
+
+Per frame: the frozen backbone encodes images + state + instruction into a prefix (per-layer K/V),
+64 visual tokens per camera and a cognitive token. The memory streams retrieve from the episode's
+bank and fuse; the world model imagines the visual tokens `world_model_horizon` frames ahead, which
+join the perceptual stream; the fused tokens are appended to the expert's cross-attention context;
+the expert integrates a flow-matching velocity into a chunk of actions. Then the frame is written to
+the bank. Training runs the bank through a group of sorted frames of one episode, with the loss at
+every frame; a frame only ever sees the bank built from earlier frames.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import deque
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from lerobot.policies.common.flow_matching import euler_integrate, sample_noise, sample_time_beta
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.utils.constants import ACTION, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS, OBS_STATE
+from torch import Tensor, nn
+
+from smolmem.errors import SmolMemError
+from smolmem.policy.backbone import TOKENS_PER_FRAME, Backbone, NanoBackbone, PrefixEncoding, TinyBackbone
+from smolmem.policy.configuration_smolmem import SmolMemConfig
+from smolmem.policy.expert import ActionExpert, ExpertShape
+from smolmem.policy.memory import BankState, MemoryStream, append_and_consolidate
+from smolmem.policy.world_model import ImaginationFusion, LatentWorldModel, distillation_loss
+
+logger = logging.getLogger(__name__)
+
+PRETRAINED_PREFIXES = ("model.backbone.lm.", "model.backbone.vision.")  # reloaded from their source, not saved
+
+
+def make_backbone(config: SmolMemConfig) -> Backbone:
+    if config.backbone == "tiny":
+        return TinyBackbone(vlm_layers=2 * config.vlm_layers if config.vlm_layers else 4)
+    if config.backbone == "nano":
+        return NanoBackbone(config.vlm_layers)
+    from smolmem.policy.backbone_smolvlm2 import SmolVLM2Backbone
+
+    return SmolVLM2Backbone(config.vlm_model_name, config.vlm_layers, config.image_size)
+
+
+def expert_intermediate_size(width: int, multiple: int = 256) -> int:
+    """SmolVLA's rule: 2/3 * 4 * width, rounded up to a multiple of 256."""
+    size = int(2 * (4 * width) / 3)
+    return multiple * ((size + multiple - 1) // multiple)
+
+
+def _select(enc: PrefixEncoding, idx: Tensor) -> PrefixEncoding:
+    return PrefixEncoding([(k[idx], v[idx]) for k, v in enc.layer_kv], enc.prefix_mask[idx], enc.visual_features[idx],
+                          enc.visual_tokens[idx], enc.camera_mask[idx], enc.cognitive[idx])
+
+
+class SmolMemModel(nn.Module):
+    """The network; `SmolMemPolicy` wraps it with LeRobot's interface, batching and episode state."""
+
+    def __init__(self, config: SmolMemConfig, state_dim: int, action_dim: int, num_cameras: int):
+        super().__init__()
+        self.config = config
+        self.backbone = make_backbone(config)
+        bb = self.backbone
+        self.state_proj = nn.Linear(state_dim, bb.hidden)
+        d = config.memory_dim
+        width = int(bb.hidden * config.expert_width_multiplier)
+        self.num_tokens = num_cameras * TOKENS_PER_FRAME
+        self.uses_extra = config.memory_on or config.use_world_model
+        if self.uses_extra:
+            self.per_in = nn.Linear(bb.feature_dim, d)
+            self.cog_in = nn.Linear(bb.hidden, d)
+        if config.use_memory and config.perceptual_memory:
+            self.per_memory = MemoryStream(d, config.memory_heads, config.memory_layers, config.memory_fusion,
+                                           config.timestep_encoding)
+        if config.use_memory and config.cognitive_memory:
+            self.cog_memory = MemoryStream(d, config.memory_heads, config.memory_layers, config.memory_fusion,
+                                           config.timestep_encoding)
+        if config.use_world_model:
+            self.world_model = LatentWorldModel(bb.feature_dim, self.num_tokens, config.world_model_dim,
+                                                config.world_model_layers, horizon=config.world_model_horizon)
+            self.imagination = ImaginationFusion(bb.feature_dim, d, config.memory_heads, config.memory_fusion)
+        shape = ExpertShape(width=width, layers=bb.num_layers, heads=bb.heads, kv_heads=bb.kv_heads,
+                            head_dim=bb.head_dim, ffn=expert_intermediate_size(width),
+                            context_kv_dim=bb.kv_heads * bb.head_dim, extra_dim=d,
+                            self_attn_every=config.self_attn_every_n_layers)
+        self.expert = ActionExpert(shape, action_dim, config.chunk_size)
+
+    def encode(self, images: Tensor, camera_mask: Tensor, state: Tensor, lang_ids: Tensor, lang_mask: Tensor
+               ) -> PrefixEncoding:
+        return self.backbone.encode(images, camera_mask, self.state_proj(state), lang_ids, lang_mask)
+
+    def memory_step(self, enc: PrefixEncoding, bank: BankState, t: Tensor
+                    ) -> tuple[Tensor | None, Tensor | None, BankState]:
+        """Retrieve from the bank of earlier frames, fuse, imagine; return the expert's extra tokens and the
+        bank with this frame written."""
+        if not self.uses_extra:
+            return None, None, bank
+        cfg = self.config
+        b = enc.cognitive.shape[0]
+        per_mask = enc.camera_mask[:, :, None].expand(-1, -1, TOKENS_PER_FRAME).reshape(b, -1)
+        per = self.per_in(enc.visual_features.flatten(1, 2).float())
+        cog = self.cog_in(enc.cognitive)[:, None]
+        per_fused, cog_fused = per, cog
+        if hasattr(self, "per_memory"):
+            per_fused = self.per_memory(per, bank.entries.get("per"), bank.times, bank.mask("per"))
+        if hasattr(self, "cog_memory"):
+            cog_fused = self.cog_memory(cog, bank.entries.get("cog"), bank.times, bank.mask("cog"))
+        if cfg.memory_on:
+            written = {"per": per_fused if cfg.memory_write_fused else per,
+                       "cog": cog_fused if cfg.memory_write_fused else cog}
+            written = {k: v for k, v in written.items() if hasattr(self, f"{k}_memory")}
+            masks = {"per": per_mask, "cog": torch.ones(b, 1, dtype=torch.bool, device=per.device)}
+            bank = append_and_consolidate(bank, written, t, cfg.memory_capacity, cfg.memory_consolidation,
+                                          masks={k: masks[k] for k in written})
+        if cfg.use_world_model:
+            with torch.no_grad():
+                imagined = self.world_model(enc.visual_features.flatten(1, 2).float(), token_mask=per_mask)
+            per_fused = self.imagination(per_fused, imagined, per_mask)
+        extra = torch.cat([per_fused, cog_fused], dim=1)
+        extra_mask = torch.cat([per_mask, torch.ones(b, 1, dtype=torch.bool, device=per.device)], dim=1)
+        return extra, extra_mask, bank
+
+    def context(self, enc: PrefixEncoding, extra: Tensor | None, extra_mask: Tensor | None):
+        return self.expert.build_context(enc.layer_kv, enc.prefix_mask, extra, extra_mask)
+
+    def flow_loss(self, ctx, actions: Tensor, pad: Tensor) -> Tensor:
+        """Flow matching: t ~ Beta(1.5, 1), x_t = t*noise + (1-t)*actions, target noise - actions; masked MSE."""
+        cfg = self.config
+        b = actions.shape[0]
+        t = sample_time_beta(b, actions.device, alpha=cfg.time_beta_alpha, beta=cfg.time_beta_beta, scale=0.999,
+                             offset=0.001)
+        noise = sample_noise(actions.shape, actions.device)
+        x_t = t[:, None, None] * noise + (1 - t[:, None, None]) * actions
+        v = self.expert(x_t, t, ctx)
+        err = F.mse_loss(v, noise - actions, reduction="none").mean(-1)
+        keep = (~pad).float()
+        return (err * keep).sum() / keep.sum().clamp(min=1)
+
+    def sample_actions(self, ctx, batch_size: int, action_dim: int, device, noise: Tensor | None = None) -> Tensor:
+        if noise is None:
+            noise = sample_noise((batch_size, self.config.chunk_size, action_dim), device)
+        return euler_integrate(lambda x, t: self.expert(x, t, ctx), noise, self.config.num_steps)
+
+
+class SmolMemPolicy(PreTrainedPolicy):
+    config_class = SmolMemConfig
+    name = "smolmem"
+
+    def __init__(self, config: SmolMemConfig, dataset_stats: dict | None = None, **kwargs):
+        super().__init__(config)
+        config.validate_features()
+        self.config = config
+        self.camera_keys = config.camera_keys
+        self.state_dim = config.robot_state_feature.shape[0] if config.robot_state_feature else 0
+        self.action_dim = config.action_feature.shape[0]
+        self.model = SmolMemModel(config, max(1, self.state_dim), self.action_dim, len(self.camera_keys))
+        if config.world_model_path:
+            self.load_world_model(config.world_model_path)
+        if config.training_stage == "policy" and config.use_world_model:
+            self.model.world_model.requires_grad_(False)  # stage 2: the world model is frozen
+        self.reset()
+
+    # ---------------------------------------------------------------- episode state
+    def reset(self) -> None:
+        """Call at every episode start: empties the action queue and the memory bank."""
+        self._queue: deque[Tensor] = deque(maxlen=self.config.n_action_steps)
+        self._bank = BankState()
+        self._step = 0
+        self._observed: tuple[int, PrefixEncoding, Tensor | None, Tensor | None] | None = None
+
+    def export_memory(self) -> dict[str, Tensor]:
+        """The episode's memory state as flat tensors (safetensors-compatible), e.g. one per robot on a server."""
+        return {**self._bank.to_tensors(), "step": torch.tensor([self._step])}
+
+    def restore_memory(self, tensors: dict[str, Tensor]) -> None:
+        self.reset()
+        tensors = dict(tensors)
+        self._step = int(tensors.pop("step", torch.tensor([0])).item())
+        self._bank = BankState.from_tensors({k: v.to(self.config.device or "cpu") for k, v in tensors.items()})
+
+    # ---------------------------------------------------------------- inputs
+    def _inputs(self, batch: dict[str, Tensor], frames: int | None = None):
+        """Images (B, G, C, 3, H, W), camera mask (B, C), state (B, G, S), language (B, L)."""
+        extra = [k for k in batch if k.startswith("observation.images.") and not k.endswith("_is_pad")
+                 and k not in self.camera_keys]
+        if extra:
+            raise SmolMemError(
+                f"unexpected camera key(s) {extra}; this policy was trained on {self.camera_keys}: rename them with "
+                "--rename_map='{\"" + extra[0] + "\": \"" + self.camera_keys[0] + "\"}' or drop them")
+        present = [k for k in self.camera_keys if k in batch]
+        missing = [k for k in self.camera_keys if k not in batch]
+        required_missing = [k for k in missing if k.removeprefix("observation.images.") not in self.config.optional_cameras
+                            and k not in self.config.optional_cameras]
+        if required_missing:
+            raise SmolMemError(
+                f"missing camera key(s) {required_missing}; the policy expects {self.camera_keys}: rename your cameras "
+                "with --rename_map, or list absent ones in --policy.optional_cameras to mask them")
+        ref = batch[present[0]]
+        grouped = ref.dim() == 5
+        b = ref.shape[0]
+        g = ref.shape[1] if grouped else 1
+        h, w = ref.shape[-2:]
+        imgs, cam_mask = [], []
+        for k in self.camera_keys:
+            if k in batch:
+                x = batch[k] if grouped else batch[k][:, None]
+                imgs.append(x)
+                cam_mask.append(torch.ones(b, dtype=torch.bool, device=ref.device))
+            else:
+                imgs.append(torch.zeros(b, g, 3, h, w, device=ref.device))
+                cam_mask.append(torch.zeros(b, dtype=torch.bool, device=ref.device))
+        images = torch.stack(imgs, dim=2)
+        if self.config.backbone == "nano" and images.shape[-1] != self.config.image_size:
+            flat = F.interpolate(images.flatten(0, 2), size=(self.config.image_size,) * 2, mode="bilinear",
+                                 align_corners=False)
+            images = flat.view(*images.shape[:3], *flat.shape[1:])
+        state = batch.get(OBS_STATE)
+        if state is None and (self.config.training_stage == "world_model" or not self.state_dim):
+            state = torch.zeros(b, g, max(1, self.state_dim), device=ref.device)  # not used by this stage
+        elif state is None:
+            raise SmolMemError(f"the batch has no {OBS_STATE}; the policy expects {self.state_dim} joint values")
+        elif state.dim() == 2:
+            state = state[:, None]
+        if self.state_dim and state.shape[-1] != self.state_dim:
+            raise SmolMemError(f"observation.state has {state.shape[-1]} values, the policy expects {self.state_dim}")
+        if OBS_LANGUAGE_TOKENS not in batch:
+            raise SmolMemError("the batch has no tokenized instruction: run it through the policy's preprocessor "
+                               "(make_smolmem_pre_post_processors) so the task string is tokenized")
+        return images, torch.stack(cam_mask, dim=1), state, batch[OBS_LANGUAGE_TOKENS], \
+            batch[OBS_LANGUAGE_ATTENTION_MASK].bool()
+
+    def _encode_frames(self, images, cam_mask, state, lang_ids, lang_mask) -> PrefixEncoding:
+        """Encode all G frames of a (B, G, ...) batch at once -> a B*G batch (frame-major inside each sample)."""
+        b, g = images.shape[:2]
+        return self.model.encode(images.flatten(0, 1), cam_mask.repeat_interleave(g, 0), state.flatten(0, 1),
+                                 lang_ids.repeat_interleave(g, 0), lang_mask.repeat_interleave(g, 0))
+
+    # ---------------------------------------------------------------- training
+    def get_optim_params(self):
+        if self.config.training_stage == "world_model":
+            return [p for p in self.model.world_model.parameters()]
+        return [p for n, p in self.named_parameters() if p.requires_grad and ".world_model." not in f".{n}"]
+
+    def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
+        if self.config.training_stage == "world_model":
+            return self._world_model_loss(batch)
+        images, cam_mask, state, lang_ids, lang_mask = self._inputs(batch)
+        b, g = images.shape[:2]
+        offsets = self.config.group_offsets
+        if g != len(offsets):
+            raise SmolMemError(f"expected {len(offsets)} frames per sample (memory group), got {g}")
+        enc = self._encode_frames(images, cam_mask, state, lang_ids, lang_mask)
+        state_pad = batch.get(f"{OBS_STATE}_is_pad")
+        frame_valid = ~state_pad.bool() if state_pad is not None else torch.ones(b, g, dtype=torch.bool,
+                                                                                  device=images.device)
+        now = batch.get("frame_index", torch.zeros(b, device=images.device)).reshape(b).float()
+        actions, action_pad = batch[ACTION], batch.get(f"{ACTION}_is_pad")
+        if action_pad is None:
+            action_pad = torch.zeros(actions.shape[:2], dtype=torch.bool, device=actions.device)
+        bank = BankState()
+        losses = []
+        rows = torch.arange(b, device=images.device) * g
+        for i, off in enumerate(offsets):
+            enc_i = _select(enc, rows + i)
+            extra, extra_mask, bank = self.model.memory_step(enc_i, bank, (now + off).clamp(min=0))
+            ctx = self.model.context(enc_i, extra, extra_mask)
+            start = off - offsets[0]
+            chunk = actions[:, start:start + self.config.chunk_size]
+            pad = action_pad[:, start:start + self.config.chunk_size] | ~frame_valid[:, i:i + 1]
+            losses.append(self.model.flow_loss(ctx, chunk, pad))
+        loss = torch.stack(losses).mean()
+        return loss, {"flow_loss": loss.item(), "frames": g}
+
+    def _world_model_loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        images, cam_mask, _, _, _ = self._inputs(batch)
+        b, g = images.shape[:2]
+        if g != 2:
+            raise SmolMemError(f"world-model training expects frames (t, t+k), got {g} frames per sample")
+        with torch.no_grad():
+            feats = self.model.backbone.vision_features(images.flatten(0, 2)).reshape(b, 2, -1, self.model.backbone.feature_dim)
+        mask = cam_mask[:, :, None].expand(-1, -1, TOKENS_PER_FRAME).reshape(b, -1)
+        future_pad = batch.get(f"{self.camera_keys[0]}_is_pad")
+        if future_pad is not None:
+            mask = mask & ~future_pad[:, 1:2].bool()
+        pred = self.model.world_model(feats[:, 0], token_mask=mask)
+        loss = distillation_loss(pred, feats[:, 1], mask)
+        return loss, {"world_model_loss": loss.item()}
+
+    # ---------------------------------------------------------------- inference
+    @torch.no_grad()
+    def observe(self, batch: dict[str, Tensor]) -> None:
+        """Encode the current frame and write it to memory without predicting actions."""
+        images, cam_mask, state, lang_ids, lang_mask = self._inputs(batch)
+        enc = self._encode_frames(images[:, -1:], cam_mask, state[:, -1:], lang_ids, lang_mask)
+        t = torch.full((enc.cognitive.shape[0],), float(self._step), device=enc.cognitive.device)
+        extra, extra_mask, self._bank = self.model.memory_step(enc, self._bank, t)
+        self._observed = (self._step, enc, extra, extra_mask)
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], noise: Tensor | None = None, **kwargs) -> Tensor:
+        """A fresh chunk (B, chunk_size, action_dim). Reuses the encoding if this frame was just observed."""
+        if self._observed is None or self._observed[0] != self._step:
+            self.observe(batch)
+        _, enc, extra, extra_mask = self._observed
+        ctx = self.model.context(enc, extra, extra_mask)
+        b = enc.cognitive.shape[0]
+        return self.model.sample_actions(ctx, b, self.action_dim, enc.cognitive.device, noise)
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        if not self._queue:
+            chunk = self.predict_action_chunk(batch)
+            self._queue.extend(chunk[:, : self.config.n_action_steps].transpose(0, 1))
+        elif self.config.use_memory and self._step % max(1, self.config.observe_every) == 0:
+            self.observe(batch)
+        self._step += 1
+        return self._queue.popleft()
+
+    # ---------------------------------------------------------------- checkpoints
+    def load_world_model(self, path: str | Path) -> None:
+        """Load (and freeze) the world model of a stage-1 checkpoint (a folder or a model.safetensors file)."""
+        from safetensors.torch import load_file
+
+        file = Path(path) / "model.safetensors" if Path(path).is_dir() else Path(path)
+        if not file.is_file():
+            raise SmolMemError(f"no world-model checkpoint at {path}: point --policy.world_model_path at the "
+                               "pretrained_model folder of a training_stage=world_model run")
+        prefix = "model.world_model."
+        state = {k[len(prefix):]: v for k, v in load_file(str(file)).items() if k.startswith(prefix)}
+        if not state:
+            raise SmolMemError(f"{file} holds no world model (keys '{prefix}*')")
+        self.model.world_model.load_state_dict(state)
+
+    def _save_pretrained(self, save_directory: Path, state_dict: dict[str, Tensor] | None = None) -> None:
+        if state_dict is None and self.config.backbone != "tiny":
+            # the frozen pretrained backbone is reloaded from its own source; checkpoints keep what was trained
+            state_dict = {k: v for k, v in self.state_dict().items() if not k.startswith(PRETRAINED_PREFIXES)}
+        super()._save_pretrained(save_directory, state_dict)
+
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path, *, config=None, **kwargs):
+        if config is None:
+            from lerobot.configs.policies import PreTrainedConfig
+
+            try:
+                config = PreTrainedConfig.from_pretrained(pretrained_name_or_path, **{
+                    k: v for k, v in kwargs.items() if k in ("revision", "local_files_only", "token", "cache_dir")})
+            except Exception as err:  # draccus raises on an unknown or mismatching type
+                raise SmolMemError(f"{pretrained_name_or_path} is not a readable LeRobot policy checkpoint "
+                                   f"({type(err).__name__}: {str(err).splitlines()[0][:200]})") from err
+        if not isinstance(config, SmolMemConfig):
+            raise SmolMemError(f"{pretrained_name_or_path} is a '{config.type}' policy, not smolmem: load it with "
+                               f"LeRobot's --policy.path or the {type(config).__name__.removesuffix('Config')}Policy class")
+        return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)

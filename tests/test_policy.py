@@ -1,0 +1,251 @@
+"""SmolMem policy on the tiny backbone: shapes, no future leak, memory decoupling, save/load, overfit, errors."""
+
+import pytest
+import torch
+from lerobot.configs.types import FeatureType, PolicyFeature
+from lerobot.utils.constants import OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS
+
+from smolmem.errors import SmolMemError
+from smolmem.policy.configuration_smolmem import SmolMemConfig
+from smolmem.policy.modeling_smolmem import SmolMemPolicy
+from smolmem.policy.tokenizer import ByteTokenizer
+
+CAMS = ("observation.images.top", "observation.images.wrist")
+
+
+def make_config(**kw) -> SmolMemConfig:
+    cfg = dict(backbone="tiny", chunk_size=10, n_action_steps=5, memory_group_size=3, memory_group_stride=2,
+               memory_dim=32, memory_heads=2, world_model_dim=32, world_model_layers=1, world_model_horizon=4,
+               memory_capacity=4, device="cpu", push_to_hub=False)
+    cfg.update(kw)
+    config = SmolMemConfig(**cfg)
+    config.input_features = {k: PolicyFeature(FeatureType.VISUAL, (3, 64, 64)) for k in CAMS}
+    config.input_features["observation.state"] = PolicyFeature(FeatureType.STATE, (6,))
+    config.output_features = {"action": PolicyFeature(FeatureType.ACTION, (6,))}
+    return config
+
+
+def make_policy(**kw) -> SmolMemPolicy:
+    torch.manual_seed(0)
+    return SmolMemPolicy(make_config(**kw))
+
+
+def lang(b=2, text="touch the spot that lit up\n"):
+    t = ByteTokenizer()([text] * b, max_length=48, padding="longest")
+    return {OBS_LANGUAGE_TOKENS: t["input_ids"], OBS_LANGUAGE_ATTENTION_MASK: t["attention_mask"]}
+
+
+def train_batch(policy, b=2, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    cfg = policy.config
+    frames = len(cfg.group_offsets)
+    n_act = len(cfg.action_delta_indices)
+    batch = {k: torch.rand(b, frames, 3, 64, 64, generator=g) for k in CAMS}
+    batch["observation.state"] = torch.randn(b, frames, 6, generator=g)
+    batch["action"] = torch.randn(b, n_act, 6, generator=g)
+    batch["action_is_pad"] = torch.zeros(b, n_act, dtype=torch.bool)
+    batch["observation.state_is_pad"] = torch.zeros(b, frames, dtype=torch.bool)
+    batch["frame_index"] = torch.tensor([10, 20])[:b]
+    return {**batch, **lang(b)}
+
+
+def frame_batch(b=1, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    batch = {k: torch.rand(b, 3, 64, 64, generator=g) for k in CAMS}
+    batch["observation.state"] = torch.randn(b, 6, generator=g)
+    return {**batch, **lang(b)}
+
+
+def test_training_and_inference_shapes():
+    policy = make_policy()
+    loss, info = policy.forward(train_batch(policy))
+    assert loss.dim() == 0 and torch.isfinite(loss) and info["frames"] == 3
+    policy.eval()
+    chunk = policy.predict_action_chunk(frame_batch(2))
+    assert chunk.shape == (2, 10, 6)
+    policy.reset()
+    assert policy.select_action(frame_batch(2)).shape == (2, 6)
+
+
+def test_delta_indices_give_sorted_groups_of_one_episode():
+    cfg = make_config(memory_group_size=4, memory_group_stride=5, chunk_size=10)
+    assert cfg.observation_delta_indices == [-15, -10, -5, 0]
+    assert cfg.action_delta_indices == list(range(-15, 10))
+    assert make_config(use_memory=False).observation_delta_indices == [0]
+    assert make_config(training_stage="world_model").observation_delta_indices == [0, 4]
+
+
+def test_no_future_frame_reaches_an_earlier_step():
+    """Perturbing the last frame of a group leaves every earlier frame's expert output unchanged."""
+    policy = make_policy()
+    x = torch.randn(2, 10, 6)
+    t = torch.full((2,), 0.4)
+    outputs = []
+
+    def record(ctx, actions, pad):
+        outputs.append(policy.model.expert(x, t, ctx))
+        return outputs[-1].sum() * 0
+
+    policy.model.flow_loss = record
+    batch = train_batch(policy)
+    policy.forward(batch)
+    first = list(outputs)
+    outputs.clear()
+    for k in CAMS:
+        batch[k][:, -1] = torch.rand_like(batch[k][:, -1])
+    batch["observation.state"][:, -1] += 3.0
+    policy.forward(batch)
+    for i in range(len(first) - 1):
+        torch.testing.assert_close(first[i], outputs[i])
+    assert not torch.allclose(first[-1], outputs[-1])
+
+
+def test_memory_changes_the_output_and_memory_off_does_not_remember():
+    policy = make_policy(use_world_model=False).eval()
+    noise = torch.randn(1, 10, 6)
+    fresh = policy.predict_action_chunk(frame_batch(seed=5), noise=noise)
+    policy.reset()
+    for s in range(3):
+        policy.observe(frame_batch(seed=s))
+        policy._step += 1
+    remembered = policy.predict_action_chunk(frame_batch(seed=5), noise=noise)
+    assert not torch.allclose(fresh, remembered)
+    off = make_policy(use_memory=False, use_world_model=False).eval()
+    a = off.predict_action_chunk(frame_batch(seed=5), noise=noise)
+    off.reset()
+    for s in range(3):
+        off.observe(frame_batch(seed=s))
+        off._step += 1
+    torch.testing.assert_close(a, off.predict_action_chunk(frame_batch(seed=5), noise=noise))
+
+
+def test_observe_writes_memory_and_a_following_chunk_reuses_the_encoding(monkeypatch):
+    policy = make_policy().eval()
+    calls = []
+    original = policy.model.encode
+    monkeypatch.setattr(policy.model, "encode", lambda *a, **k: calls.append(1) or original(*a, **k))
+    policy.observe(frame_batch())
+    assert len(policy._bank) == 1 and len(calls) == 1
+    policy.predict_action_chunk(frame_batch())
+    assert len(calls) == 1 and len(policy._bank) == 1  # encoded and written once
+    policy.reset()
+    assert len(policy._bank) == 0 and policy._step == 0
+
+
+def test_select_action_observes_between_chunks():
+    policy = make_policy(n_action_steps=5).eval()
+    for i in range(7):
+        policy.select_action(frame_batch(seed=i))
+    assert len(policy._bank) == 4  # capacity 4: seven writes consolidated
+
+
+def test_export_restore_memory(tmp_path):
+    from safetensors.torch import load_file, save_file
+
+    policy = make_policy().eval()
+    for s in range(3):
+        policy.select_action(frame_batch(seed=s))
+    save_file(policy.export_memory(), tmp_path / "mem.safetensors")
+    noise = torch.randn(1, 10, 6)
+    a = policy.predict_action_chunk(frame_batch(seed=9), noise=noise)
+    other = make_policy().eval()
+    other.load_state_dict(policy.state_dict())
+    other.restore_memory(load_file(tmp_path / "mem.safetensors"))
+    torch.testing.assert_close(other.predict_action_chunk(frame_batch(seed=9), noise=noise), a)
+
+
+def test_save_load_round_trip_gives_identical_actions(tmp_path):
+    policy = make_policy().eval()
+    policy.save_pretrained(tmp_path / "ckpt")
+    loaded = SmolMemPolicy.from_pretrained(tmp_path / "ckpt")
+    noise = torch.randn(1, 10, 6)
+    torch.testing.assert_close(policy.predict_action_chunk(frame_batch(), noise=noise),
+                               loaded.predict_action_chunk(frame_batch(), noise=noise))
+    assert (tmp_path / "ckpt" / "model.safetensors").is_file()
+    assert not list((tmp_path / "ckpt").glob("*.bin")) and not list((tmp_path / "ckpt").glob("*.pt"))
+
+
+def test_seeded_inference_is_deterministic():
+    policy = make_policy().eval()
+    torch.manual_seed(3)
+    a = policy.predict_action_chunk(frame_batch())
+    policy.reset()
+    torch.manual_seed(3)
+    torch.testing.assert_close(a, policy.predict_action_chunk(frame_batch()))
+
+
+def test_tiny_overfit_loss_falls():
+    policy = make_policy(use_world_model=False)
+    batch = train_batch(policy)
+    params = policy.get_optim_params()
+    opt = torch.optim.Adam(params, lr=3e-3)
+    losses = []
+    for _ in range(60):
+        torch.manual_seed(0)  # the same flow-matching noise and time every step: a fit the model can reach
+        loss, _ = policy.forward(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.3 * losses[0]
+
+
+def test_world_model_stage_trains_only_the_world_model_and_policy_stage_freezes_it(tmp_path):
+    stage1 = make_policy(training_stage="world_model")
+    names = {id(p) for p in stage1.model.world_model.parameters()}
+    assert all(id(p) in names for p in stage1.get_optim_params())
+    b = {k: torch.rand(2, 2, 3, 64, 64) for k in CAMS} | lang(2)
+    loss, info = stage1.forward(b)
+    assert "world_model_loss" in info and torch.isfinite(loss)
+    stage1.save_pretrained(tmp_path / "wm")
+    stage2 = make_policy(world_model_path=str(tmp_path / "wm"))
+    torch.testing.assert_close(next(stage2.model.world_model.parameters()), next(stage1.model.world_model.parameters()))
+    assert not any(p.requires_grad for p in stage2.model.world_model.parameters())
+    assert all(".world_model." not in f".{n}" for n, p in stage2.named_parameters()
+               if any(p is q for q in stage2.get_optim_params()))
+
+
+def test_camera_errors_and_optional_camera_mask():
+    policy = make_policy().eval()
+    batch = frame_batch()
+    del batch["observation.images.wrist"]
+    with pytest.raises(SmolMemError, match="missing camera.*wrist.*rename_map.*optional_cameras"):
+        policy.predict_action_chunk(batch)
+    extra = frame_batch()
+    extra["observation.images.front"] = extra.pop("observation.images.top")
+    with pytest.raises(SmolMemError, match="unexpected camera.*front.*rename_map"):
+        policy.predict_action_chunk(extra)
+    masked = make_policy(optional_cameras=["wrist"]).eval()
+    out = masked.predict_action_chunk(batch)
+    assert out.shape == (1, 10, 6) and torch.isfinite(out).all()
+    assert masked._observed[1].camera_mask.tolist() == [[True, False]]
+
+
+def test_wrong_state_dimension_and_untokenized_batch():
+    policy = make_policy().eval()
+    batch = frame_batch()
+    batch["observation.state"] = torch.randn(1, 7)
+    with pytest.raises(SmolMemError, match="7 values.*expects 6"):
+        policy.predict_action_chunk(batch)
+    batch = frame_batch()
+    del batch[OBS_LANGUAGE_TOKENS]
+    with pytest.raises(SmolMemError, match="preprocessor"):
+        policy.predict_action_chunk(batch)
+
+
+def test_checkpoint_of_another_policy_type_is_a_clear_error(tmp_path):
+    from lerobot.policies.act.configuration_act import ACTConfig
+
+    cfg = ACTConfig(push_to_hub=False)
+    cfg._save_pretrained(tmp_path)
+    with pytest.raises(SmolMemError, match="'act' policy, not smolmem"):
+        SmolMemPolicy.from_pretrained(tmp_path)
+
+
+def test_long_instruction_is_truncated_with_a_warning(caplog):
+    from smolmem.policy.tokenizer import SmolMemTokenizerStep
+
+    step = SmolMemTokenizerStep(backbone="tiny", max_length=12)
+    with caplog.at_level("WARNING"):
+        out = step._tokenize_text(["pick up the red cube and put it in the blue bowl"])
+    assert out["input_ids"].shape[1] == 12 and "truncated" in caplog.text
