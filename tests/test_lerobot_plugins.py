@@ -21,13 +21,15 @@ def test_plugins_are_discovered_by_distribution_name():
     code = (
         "from lerobot.utils.import_utils import register_third_party_plugins as r; r();"
         "from lerobot.envs.configs import EnvConfig; from lerobot.robots.config import RobotConfig;"
+        "from lerobot.configs.policies import PreTrainedConfig;"
         "from lerobot.teleoperators.config import TeleoperatorConfig;"
         "print(sorted({'smolmem'} & set(EnvConfig.get_known_choices())),"
         " sorted({'so101_twin','so100_twin'} & set(RobotConfig.get_known_choices())),"
-        " sorted({'smolmem_expert'} & set(TeleoperatorConfig.get_known_choices())))"
+        " sorted({'smolmem_expert'} & set(TeleoperatorConfig.get_known_choices())),"
+        " 'smolmem' in PreTrainedConfig.get_known_choices())"
     )
     out = _run([sys.executable, "-c", code]).stdout
-    assert "['smolmem'] ['so100_twin', 'so101_twin'] ['smolmem_expert']" in out
+    assert "['smolmem'] ['so100_twin', 'so101_twin'] ['smolmem_expert'] True" in out
 
 
 def test_twin_features_match_the_real_follower():
@@ -129,3 +131,22 @@ def test_lerobot_teleoperate_twin_with_expert(tmp_path):
     proc = _run([str(BIN / "lerobot-teleoperate"), "--robot.type=so100_twin", "--robot.id=tt",
                  "--robot.image_size=64", "--teleop.type=smolmem_expert", "--teleop_time_s=2", "--fps=30"], cwd=tmp_path)
     assert "Teleop loop time" in proc.stdout + proc.stderr
+
+
+@pytest.mark.slow
+def test_lerobot_train_smolmem_then_eval_in_the_twin(cue_dataset, tmp_path):
+    """`--policy.type=smolmem` is found by lerobot-train with no extra flags; its checkpoint runs in lerobot-eval."""
+    out = tmp_path / "smolmem"
+    _run([str(BIN / "lerobot-train"), "--policy.type=smolmem", "--policy.backbone=tiny", "--policy.chunk_size=10",
+          "--policy.n_action_steps=10", "--policy.memory_group_size=3", "--policy.memory_group_stride=2",
+          "--policy.memory_dim=32", "--policy.world_model_dim=32", "--policy.world_model_layers=1",
+          "--policy.push_to_hub=false", "--policy.device=cpu", f"--dataset.repo_id={cue_dataset.repo_id}",
+          f"--dataset.root={cue_dataset.root}", "--steps=2", "--batch_size=2", "--num_workers=0",
+          f"--output_dir={out}", "--save_freq=2"], cwd=tmp_path)
+    ckpt = out / "checkpoints" / "last" / "pretrained_model"
+    assert json.loads((ckpt / "config.json").read_text())["type"] == "smolmem"
+    eval_out = tmp_path / "eval"
+    _run([str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", "--env.type=smolmem", "--env.task=SO101CueRecall-v0",
+          "--env.image_size=64", "--eval.n_episodes=1", "--eval.batch_size=1", "--policy.device=cpu",
+          f"--output_dir={eval_out}"], cwd=tmp_path)
+    assert json.loads((eval_out / "eval_info.json").read_text())["overall"]["n_episodes"] == 1

@@ -14,9 +14,9 @@ CAMS = ("observation.images.top", "observation.images.wrist")
 
 
 def make_config(**kw) -> SmolMemConfig:
-    cfg = dict(backbone="tiny", chunk_size=10, n_action_steps=5, memory_group_size=3, memory_group_stride=2,
-               memory_dim=32, memory_heads=2, world_model_dim=32, world_model_layers=1, world_model_horizon=4,
-               memory_capacity=4, device="cpu", push_to_hub=False)
+    cfg = {"backbone": "tiny", "chunk_size": 10, "n_action_steps": 5, "memory_group_size": 3, "memory_group_stride": 2,
+               "memory_dim": 32, "memory_heads": 2, "world_model_dim": 32, "world_model_layers": 1, "world_model_horizon": 4,
+               "memory_capacity": 4, "device": "cpu", "push_to_hub": False}
     cfg.update(kw)
     config = SmolMemConfig(**cfg)
     config.input_features = {k: PolicyFeature(FeatureType.VISUAL, (3, 64, 64)) for k in CAMS}

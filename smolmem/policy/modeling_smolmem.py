@@ -240,7 +240,7 @@ class SmolMemPolicy(PreTrainedPolicy):
     # ---------------------------------------------------------------- training
     def get_optim_params(self):
         if self.config.training_stage == "world_model":
-            return [p for p in self.model.world_model.parameters()]
+            return list(self.model.world_model.parameters())
         return [p for n, p in self.named_parameters() if p.requires_grad and ".world_model." not in f".{n}"]
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
