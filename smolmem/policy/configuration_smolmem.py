@@ -26,6 +26,7 @@ class SmolMemConfig(PreTrainedConfig):
     # Backbone: smolvlm2 (SmolVLM2-500M, Hub), nano (offline PyPI parts, CPU default) or tiny (tests)
     backbone: str = "nano"
     vlm_model_name: str = "HuggingFaceTB/SmolVLM2-500M-Video-Instruct"
+    load_vlm_weights: bool = True  # False builds the architecture with random weights (benchmarks only)
     vlm_layers: int | None = None  # kept LM layers; default half of the model's
     image_size: int = 256
     tokenizer_max_length: int = 48

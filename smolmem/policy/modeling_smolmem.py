@@ -41,7 +41,7 @@ def make_backbone(config: SmolMemConfig) -> Backbone:
         return NanoBackbone(config.vlm_layers)
     from smolmem.policy.backbone_smolvlm2 import SmolVLM2Backbone
 
-    return SmolVLM2Backbone(config.vlm_model_name, config.vlm_layers, config.image_size)
+    return SmolVLM2Backbone(config.vlm_model_name, config.vlm_layers, config.image_size, config.load_vlm_weights)
 
 
 def expert_intermediate_size(width: int, multiple: int = 256) -> int:
