@@ -249,3 +249,15 @@ def test_long_instruction_is_truncated_with_a_warning(caplog):
     with caplog.at_level("WARNING"):
         out = step._tokenize_text(["pick up the red cube and put it in the blue bowl"])
     assert out["input_ids"].shape[1] == 12 and "truncated" in caplog.text
+
+
+def test_bf16_inference_fast_path_tracks_fp32():
+    policy = make_policy().eval()
+    noise = torch.randn(1, 10, 6)
+    ref = policy.predict_action_chunk(frame_batch(), noise=noise)
+    policy.reset()
+    policy.set_inference_dtype("bfloat16")
+    assert policy.model.backbone.lm.embed_tokens.weight.dtype == torch.bfloat16
+    out = policy.predict_action_chunk(frame_batch(), noise=noise)
+    assert out.dtype == torch.float32 and torch.isfinite(out).all()
+    assert torch.corrcoef(torch.stack([ref.flatten(), out.flatten()]))[0, 1] > 0.95

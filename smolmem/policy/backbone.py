@@ -67,6 +67,10 @@ class Backbone(nn.Module):
         """(N, 3, H, W) in [0, 1] -> (N, 64, feature_dim), frozen."""
         raise NotImplementedError
 
+    def _connector_dtype(self) -> torch.dtype:
+        params = list(self.connector.parameters())
+        return params[0].dtype if params else torch.float32
+
     def embed_language(self, ids: Tensor) -> Tensor:
         return self.lm.embed_tokens(ids)
 
@@ -90,8 +94,9 @@ class Backbone(nn.Module):
         b, c = camera_mask.shape
         if features is None:
             with torch.no_grad():
-                features = self.vision_features(images.flatten(0, 1)).reshape(b, c, TOKENS_PER_FRAME, -1)
-        tokens = self.connector(features)
+                features = self.vision_features(images.flatten(0, 1).to(self.vision_dtype)).float()
+                features = features.reshape(b, c, TOKENS_PER_FRAME, -1)
+        tokens = self.connector(features.to(self._connector_dtype()))
         lang = self.embed_language(lang_ids)
         embeds = torch.cat([tokens.flatten(1, 2), state_token[:, None], lang], dim=1)
         vis_mask = camera_mask[:, :, None].expand(b, c, TOKENS_PER_FRAME).reshape(b, -1)
@@ -106,6 +111,10 @@ class Backbone(nn.Module):
     @property
     def lm_dtype(self) -> torch.dtype:
         return next(self.lm.parameters()).dtype
+
+    @property
+    def vision_dtype(self) -> torch.dtype:
+        return next(self.vision.parameters()).dtype
 
 
 def _cut_layers(lm: nn.Module, keep: int) -> None:

@@ -81,6 +81,10 @@ class ExpertLayer(nn.Module):
                         extra_mask: Tensor | None) -> LayerContext:
         """Backbone (k, v) of shape (B, kvh_b, T, hd_b) plus extra tokens (B, M, extra_dim) -> this layer's K/V."""
         k, v = kv
+        dtype = self.k_proj.weight.dtype
+        k, v = k.to(dtype), v.to(dtype)
+        if extra is not None:
+            extra = extra.to(dtype)
         b, _, t, _ = k.shape
         k = self._heads(self.k_proj(k.transpose(1, 2).reshape(b, t, -1)), self.s.kv_heads)
         v = self._heads(self.v_proj(v.transpose(1, 2).reshape(b, t, -1)), self.s.kv_heads)
@@ -128,9 +132,9 @@ class ActionExpert(nn.Module):
                 for i, layer in enumerate(self.layers)]
 
     def forward(self, x_t: Tensor, t: Tensor, context: list[LayerContext | None]) -> Tensor:
-        a = self.action_in(x_t) + self.pos[: x_t.shape[1]]
+        a = self.action_in(x_t.to(self.action_in.weight.dtype)) + self.pos[: x_t.shape[1]]
         te = sinusoidal_encoding(t * 1000.0, self.s.width).to(a.dtype)[:, None].expand_as(a)
         x = self.time_mlp(torch.cat([a, te], dim=-1))
         for layer, ctx in zip(self.layers, context, strict=True):
             x = layer(x, ctx)
-        return self.action_out(self.norm(x))
+        return self.action_out(self.norm(x)).float()

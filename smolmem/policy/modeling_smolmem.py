@@ -318,6 +318,15 @@ class SmolMemPolicy(PreTrainedPolicy):
         self._step += 1
         return self._queue.popleft()
 
+    def set_inference_dtype(self, dtype: torch.dtype | str) -> None:
+        """CPU fast path: frozen backbone and action expert in bf16 (keeps memory, world model, projections fp32).
+
+        For deployment; train in fp32 (or with LeRobot's `--policy.use_amp`)."""
+        dtype = getattr(torch, dtype) if isinstance(dtype, str) else dtype
+        for module in self.model.backbone.frozen_modules():
+            module.to(dtype)
+        self.model.expert.to(dtype)
+
     # ---------------------------------------------------------------- checkpoints
     def load_world_model(self, path: str | Path) -> None:
         """Load (and freeze) the world model of a stage-1 checkpoint (a folder or a model.safetensors file)."""
