@@ -7,8 +7,9 @@ Both policies are built at full size from the SmolVLM2-500M architecture folder 
 instruction, chunk 50, 10 Euler steps, batch 1, torch.inference_mode. Each row runs in its own process
 (for a clean peak RSS). SmolMem runs with memory and world model on and a full bank (16 entries).
 Reported: median latency of a fresh 50-action chunk, of one memory write (`observe`), of a chunk right
-after that write (which reuses the frame's encoding), and peak RSS; then ratios to SmolVLA's row of the
-same precision. "bf16": SmolMem's `set_inference_dtype(bfloat16)` (frozen backbone and expert weights in bf16),
+after that write (which reuses the frame's encoding), of a chunk with memory and world model off (the
+expert sees the prefix only), and peak RSS; then ratios to SmolVLA's row of the same precision.
+"bf16": SmolMem's `set_inference_dtype(bfloat16)` (frozen backbone and expert weights in bf16),
 SmolVLA under torch.autocast (casting its whole policy to bf16 fails in `denoise_step`).
 """
 
@@ -99,28 +100,29 @@ def worker(name: str, kind: str, size: int, precision: str, arch: str, repeats: 
         return time.perf_counter() - t
 
     with torch.inference_mode(), amp:
-        fresh_chunk()  # warm-up
-        result["chunk_s"] = statistics.median(fresh_chunk() for _ in range(repeats))
-        if kind == "smolmem":
-            writes, reused = [], []
-            for _ in range(repeats):
-                fresh_chunk()
-                t = time.perf_counter()
-                policy.observe(batch)
-                writes.append(time.perf_counter() - t)
-                t = time.perf_counter()
-                policy.predict_action_chunk(batch)
-                reused.append(time.perf_counter() - t)
-            result["memory_write_s"] = statistics.median(writes)
-            result["chunk_after_write_s"] = statistics.median(reused)
-            policy.config.use_memory = False
-            off = []
-            for _ in range(repeats):
-                policy.reset()
-                t = time.perf_counter()
-                policy.predict_action_chunk(batch)
-                off.append(time.perf_counter() - t)
-            result["chunk_memory_off_s"] = statistics.median(off)
+        fresh_chunk()  # warm-up (twice: the first call also allocates)
+        fresh_chunk()
+        # the modes are interleaved round by round, so drifting machine load hits them alike
+        times: dict[str, list[float]] = {"chunk_s": [], "memory_write_s": [], "chunk_after_write_s": [],
+                                         "chunk_memory_off_s": []}
+        for _ in range(repeats):
+            times["chunk_s"].append(fresh_chunk())
+            if kind != "smolmem":
+                continue
+            fresh_chunk()
+            t = time.perf_counter()
+            policy.observe(batch)
+            times["memory_write_s"].append(time.perf_counter() - t)
+            t = time.perf_counter()
+            policy.predict_action_chunk(batch)
+            times["chunk_after_write_s"].append(time.perf_counter() - t)
+            policy.model.uses_extra = False  # memory and world model off: the expert sees the prefix only
+            policy.reset()
+            t = time.perf_counter()
+            policy.predict_action_chunk(batch)
+            times["chunk_memory_off_s"].append(time.perf_counter() - t)
+            policy.model.uses_extra = True
+        result.update({k: statistics.median(v) for k, v in times.items() if v})
     result["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
     return result
 

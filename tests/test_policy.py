@@ -261,3 +261,19 @@ def test_bf16_inference_fast_path_tracks_fp32():
     out = policy.predict_action_chunk(frame_batch(), noise=noise)
     assert out.dtype == torch.float32 and torch.isfinite(out).all()
     assert torch.corrcoef(torch.stack([ref.flatten(), out.flatten()]))[0, 1] > 0.95
+
+
+def test_wrong_action_dimension_and_newer_checkpoint_format(tmp_path):
+    import json
+
+    policy = make_policy()
+    batch = train_batch(policy)
+    batch["action"] = batch["action"][..., :5]
+    with pytest.raises(SmolMemError, match="5 values.*predicts 6"):
+        policy.forward(batch)
+    policy.save_pretrained(tmp_path / "ckpt")
+    cfg = json.loads((tmp_path / "ckpt" / "config.json").read_text())
+    cfg["checkpoint_format"] = 99
+    (tmp_path / "ckpt" / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(SmolMemError, match="newer smolmem"):
+        SmolMemPolicy.from_pretrained(tmp_path / "ckpt")

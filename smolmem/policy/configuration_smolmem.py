@@ -8,6 +8,7 @@ from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig
 
 BACKBONES = ("smolvlm2", "nano", "tiny")
+CHECKPOINT_FORMAT = 1  # bump when a change makes older checkpoints load wrongly
 
 
 @PreTrainedConfig.register_subclass("smolmem")
@@ -63,6 +64,8 @@ class SmolMemConfig(PreTrainedConfig):
     world_model_layers: int = 4
     world_model_path: str | None = None  # stage-1 checkpoint whose world model is loaded and frozen
     training_stage: str = "policy"  # "world_model" (stage 1) or "policy" (stage 2)
+
+    checkpoint_format: int = CHECKPOINT_FORMAT
 
     # Optimiser (SmolVLA's defaults)
     optimizer_lr: float = 1e-4

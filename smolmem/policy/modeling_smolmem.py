@@ -24,7 +24,7 @@ from torch import Tensor, nn
 
 from smolmem.errors import SmolMemError
 from smolmem.policy.backbone import TOKENS_PER_FRAME, Backbone, NanoBackbone, PrefixEncoding, TinyBackbone
-from smolmem.policy.configuration_smolmem import SmolMemConfig
+from smolmem.policy.configuration_smolmem import CHECKPOINT_FORMAT, SmolMemConfig
 from smolmem.policy.expert import ActionExpert, ExpertShape
 from smolmem.policy.memory import BankState, MemoryStream, append_and_consolidate
 from smolmem.policy.world_model import ImaginationFusion, LatentWorldModel, distillation_loss
@@ -257,6 +257,8 @@ class SmolMemPolicy(PreTrainedPolicy):
                                                                                   device=images.device)
         now = batch.get("frame_index", torch.zeros(b, device=images.device)).reshape(b).float()
         actions, action_pad = batch[ACTION], batch.get(f"{ACTION}_is_pad")
+        if actions.shape[-1] != self.action_dim:
+            raise SmolMemError(f"the batch's actions have {actions.shape[-1]} values, the policy predicts {self.action_dim}")
         if action_pad is None:
             action_pad = torch.zeros(actions.shape[:2], dtype=torch.bool, device=actions.device)
         bank = BankState()
@@ -362,4 +364,7 @@ class SmolMemPolicy(PreTrainedPolicy):
         if not isinstance(config, SmolMemConfig):
             raise SmolMemError(f"{pretrained_name_or_path} is a '{config.type}' policy, not smolmem: load it with "
                                f"LeRobot's --policy.path or the {type(config).__name__.removesuffix('Config')}Policy class")
+        if config.checkpoint_format > CHECKPOINT_FORMAT:
+            raise SmolMemError(f"{pretrained_name_or_path} was saved by a newer smolmem (checkpoint format "
+                               f"{config.checkpoint_format}, this one reads {CHECKPOINT_FORMAT}): upgrade smolmem")
         return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)

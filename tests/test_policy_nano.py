@@ -1,0 +1,56 @@
+"""The nano backbone from its real pretrained PyPI parts: 64 tokens per frame, real tokenizer, a training step."""
+
+import pytest
+import torch
+
+from smolmem.policy.report import example_batch, policy_config
+
+
+@pytest.fixture(scope="module")
+def nano_policy():
+    from smolmem.policy.modeling_smolmem import SmolMemPolicy
+
+    torch.manual_seed(0)
+    return SmolMemPolicy(policy_config("nano", cameras=2, chunk_size=10, n_action_steps=10, memory_group_size=2,
+                                       memory_group_stride=3))
+
+
+def test_nano_is_pretrained_offline_and_gives_64_tokens_per_frame(nano_policy):
+    bb = nano_policy.model.backbone
+    assert bb.num_layers == 15 and bb.hidden == 576  # SmolLM2-135M cut to L/2
+    enc = nano_policy.model.encode(torch.rand(1, 2, 3, 256, 256), torch.ones(1, 2, dtype=torch.bool),
+                                   torch.zeros(1, 6), torch.tensor([[1, 18188, 614]]), torch.ones(1, 3, dtype=torch.bool))
+    assert enc.visual_features.shape == (1, 2, 64, 1280)
+    assert len(enc.layer_kv) == 15 and enc.layer_kv[0][0].shape[2] == 2 * 64 + 1 + 3
+    # ImageNet features: a flat grey image and a checkerboard give clearly different tokens
+    grey = torch.full((1, 3, 256, 256), 0.5)
+    checker = ((torch.arange(256)[:, None] // 32 + torch.arange(256)[None] // 32) % 2).float().expand(1, 3, 256, 256)
+    with torch.no_grad():
+        a, b = bb.vision_features(grey).mean(1), bb.vision_features(checker).mean(1)
+    assert torch.nn.functional.cosine_similarity(a, b).item() < 0.9
+
+
+def test_nano_tokenizer_is_smollm2():
+    from smolmem.policy.tokenizer import load_tokenizer
+
+    tok = load_tokenizer("nano")
+    ids = tok("pick up the red cube")["input_ids"]
+    assert ids == [1, 18188, 614, 260, 2382, 20636]
+    assert tok.decode(ids[1:]) == "pick up the red cube"
+
+
+def test_nano_predicts_and_takes_a_training_step(nano_policy):
+    nano_policy.eval()
+    chunk = nano_policy.predict_action_chunk(example_batch(nano_policy))
+    assert chunk.shape == (1, 10, 6) and torch.isfinite(chunk).all()
+    nano_policy.train()
+    cfg = nano_policy.config
+    g, n_act = len(cfg.group_offsets), len(cfg.action_delta_indices)
+    batch = {k: torch.rand(1, g, 3, 256, 256) for k in nano_policy.camera_keys}
+    batch |= {"observation.state": torch.randn(1, g, 6), "action": torch.randn(1, n_act, 6),
+              "observation.language.tokens": torch.tensor([[1, 18188, 614]]),
+              "observation.language.attention_mask": torch.ones(1, 3, dtype=torch.bool)}
+    loss, _ = nano_policy.forward(batch)
+    loss.backward()
+    assert nano_policy.model.backbone.connector[0].weight.grad is not None  # trained through the frozen LM
+    assert nano_policy.model.backbone.lm.layers[0].mlp.up_proj.weight.grad is None  # frozen
