@@ -150,3 +150,18 @@ def test_lerobot_train_smolmem_then_eval_in_the_twin(cue_dataset, tmp_path):
           "--env.image_size=64", "--eval.n_episodes=1", "--eval.batch_size=1", "--policy.device=cpu",
           f"--output_dir={eval_out}"], cwd=tmp_path)
     assert json.loads((eval_out / "eval_info.json").read_text())["overall"]["n_episodes"] == 1
+
+
+@pytest.mark.slow
+def test_smolmem_train_runs_both_stages(cue_dataset, tmp_path):
+    """World model first (lerobot-train, stage 1), then the policy with it loaded and frozen (stage 2)."""
+    out = tmp_path / "runs"
+    _run([str(BIN / "smolmem"), "train", "--repo-id", cue_dataset.repo_id, "--root", str(cue_dataset.root),
+          "--output-dir", str(out), "--backbone", "tiny", "--world-model-steps", "2", "--steps", "2", "--",
+          "--batch_size=2", "--num_workers=0", "--policy.chunk_size=10", "--policy.n_action_steps=10",
+          "--policy.memory_group_size=2", "--policy.memory_dim=32", "--policy.world_model_dim=32",
+          "--policy.world_model_layers=1"], cwd=tmp_path)
+    stage2 = json.loads((out / "policy" / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())
+    assert stage2["training_stage"] == "policy" and stage2["world_model_path"].endswith("pretrained_model")
+    stage1 = json.loads((out / "world_model" / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())
+    assert stage1["training_stage"] == "world_model"

@@ -277,3 +277,14 @@ def test_wrong_action_dimension_and_newer_checkpoint_format(tmp_path):
     (tmp_path / "ckpt" / "config.json").write_text(json.dumps(cfg))
     with pytest.raises(SmolMemError, match="newer smolmem"):
         SmolMemPolicy.from_pretrained(tmp_path / "ckpt")
+
+
+def test_stage2_checkpoint_loads_without_the_stage1_folder(tmp_path):
+    import shutil
+
+    make_policy(training_stage="world_model").save_pretrained(tmp_path / "wm")
+    stage2 = make_policy(world_model_path=str(tmp_path / "wm"))
+    stage2.save_pretrained(tmp_path / "policy")
+    shutil.rmtree(tmp_path / "wm")  # e.g. the checkpoint was copied to another machine
+    loaded = SmolMemPolicy.from_pretrained(tmp_path / "policy")
+    torch.testing.assert_close(next(loaded.model.world_model.parameters()), next(stage2.model.world_model.parameters()))

@@ -6,7 +6,7 @@ import argparse
 import logging
 import sys
 
-from smolmem.cli import demo, info, sim
+from smolmem.cli import demo, info, sim, train
 from smolmem.errors import SmolMemError
 
 
@@ -19,6 +19,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     demo.add_parser(sub)
     sim.add_parser(sub)
+    train.add_parser(sub)
     info.add_parser(sub)
     return parser
 

@@ -148,7 +148,8 @@ class SmolMemPolicy(PreTrainedPolicy):
     config_class = SmolMemConfig
     name = "smolmem"
 
-    def __init__(self, config: SmolMemConfig, dataset_stats: dict | None = None, **kwargs):
+    def __init__(self, config: SmolMemConfig, dataset_stats: dict | None = None, *, load_world_model: bool = True,
+                 **kwargs):
         super().__init__(config)
         config.validate_features()
         self.config = config
@@ -156,7 +157,7 @@ class SmolMemPolicy(PreTrainedPolicy):
         self.state_dim = config.robot_state_feature.shape[0] if config.robot_state_feature else 0
         self.action_dim = config.action_feature.shape[0]
         self.model = SmolMemModel(config, max(1, self.state_dim), self.action_dim, len(self.camera_keys))
-        if config.world_model_path:
+        if config.world_model_path and load_world_model:  # a saved stage-2 checkpoint carries its world model
             self.load_world_model(config.world_model_path)
         if config.training_stage == "policy" and config.use_world_model:
             self.model.world_model.requires_grad_(False)  # stage 2: the world model is frozen
@@ -367,4 +368,5 @@ class SmolMemPolicy(PreTrainedPolicy):
         if config.checkpoint_format > CHECKPOINT_FORMAT:
             raise SmolMemError(f"{pretrained_name_or_path} was saved by a newer smolmem (checkpoint format "
                                f"{config.checkpoint_format}, this one reads {CHECKPOINT_FORMAT}): upgrade smolmem")
+        kwargs.setdefault("load_world_model", False)  # its weights are in this checkpoint already
         return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
