@@ -30,6 +30,7 @@ def batch_for(policy, b: int):
     batch = {k: torch.rand(b, g, 3, 256, 256) for k in policy.camera_keys}
     batch |= {"observation.state": torch.randn(b, g, 6), "action": torch.randn(b, n, 6),
               "action_is_pad": torch.zeros(b, n, dtype=torch.bool), "frame_index": torch.full((b,), 100),
+              "index": torch.arange(b) * 1000 + 100,
               "observation.language.tokens": torch.randint(3, 1000, (b, 12)),
               "observation.language.attention_mask": torch.ones(b, 12, dtype=torch.bool)}
     return batch
@@ -42,10 +43,13 @@ def main() -> None:
     p.add_argument("--group", type=int, default=8)
     p.add_argument("--steps", type=int, default=3)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--vlm-layers", type=int, default=None, help="kept LM layers (nano default 15)")
+    p.add_argument("--cache", action="store_true", help="vision feature cache on (steady state: every frame cached)")
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/policy_train_step.json"))
     args = p.parse_args()
     torch.set_num_threads(args.threads)
-    policy = SmolMemPolicy(policy_config(args.backbone, memory_group_size=args.group)).train()
+    policy = SmolMemPolicy(policy_config(args.backbone, memory_group_size=args.group, vlm_layers=args.vlm_layers,
+                                         cache_vision_features=args.cache)).train()
     opt = torch.optim.AdamW(policy.get_optim_params(), lr=1e-4)
     batch = batch_for(policy, args.batch)
     rows = []
@@ -66,7 +70,8 @@ def main() -> None:
             with torch.no_grad(), amp:
                 policy.model.backbone.vision_features(flat)
             vision.append(time.perf_counter() - t)
-        rows.append({"backbone": args.backbone, "precision": precision, "batch": args.batch, "group": args.group,
+        rows.append({"backbone": args.backbone, "vlm_layers": policy.model.backbone.num_layers, "cache": args.cache,
+                     "precision": precision, "batch": args.batch, "group": args.group,
                      "frames_per_step": args.batch * args.group, "step_s": round(statistics.median(times), 2),
                      "vision_s": round(statistics.median(vision), 2)})
         print(json.dumps(rows[-1]), flush=True)

@@ -288,3 +288,23 @@ def test_stage2_checkpoint_loads_without_the_stage1_folder(tmp_path):
     shutil.rmtree(tmp_path / "wm")  # e.g. the checkpoint was copied to another machine
     loaded = SmolMemPolicy.from_pretrained(tmp_path / "policy")
     torch.testing.assert_close(next(loaded.model.world_model.parameters()), next(stage2.model.world_model.parameters()))
+
+
+def test_vision_feature_cache_reuses_frames_and_keeps_the_loss(monkeypatch):
+    policy = make_policy(cache_vision_features=True, use_world_model=False)
+    batch = train_batch(policy)
+    batch["index"] = torch.tensor([110, 220])
+    calls = []
+    original = policy.model.backbone.vision_features
+    monkeypatch.setattr(policy.model.backbone, "vision_features", lambda x: calls.append(x.shape[0]) or original(x))
+    torch.manual_seed(1)
+    first, _ = policy.forward(batch)
+    assert calls == [2 * 3 * 2] and len(policy._feature_cache) == 6  # 2 samples x 3 frames, 2 cameras each
+    torch.manual_seed(1)
+    second, _ = policy.forward(batch)
+    assert calls == [12]  # all frames came from the cache
+    torch.testing.assert_close(first, second, atol=2e-2, rtol=0)  # bf16 storage
+    uncached = make_policy(use_world_model=False)
+    uncached.load_state_dict(policy.state_dict())
+    torch.manual_seed(1)
+    torch.testing.assert_close(uncached.forward(batch)[0], first, atol=2e-2, rtol=0)

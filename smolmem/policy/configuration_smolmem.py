@@ -65,6 +65,11 @@ class SmolMemConfig(PreTrainedConfig):
     world_model_path: str | None = None  # stage-1 checkpoint whose world model is loaded and frozen
     training_stage: str = "policy"  # "world_model" (stage 1) or "policy" (stage 2)
 
+    # CPU training: keep the frozen vision tower's features of each dataset frame in RAM after first use
+    # (bf16, ~160 KB per camera-frame for nano). Only valid without image augmentation.
+    cache_vision_features: bool = False
+    max_cached_frames: int = 20000
+
     checkpoint_format: int = CHECKPOINT_FORMAT
 
     # Optimiser (SmolVLA's defaults)

@@ -87,9 +87,9 @@ class SmolMemModel(nn.Module):
                             self_attn_every=config.self_attn_every_n_layers)
         self.expert = ActionExpert(shape, action_dim, config.chunk_size)
 
-    def encode(self, images: Tensor, camera_mask: Tensor, state: Tensor, lang_ids: Tensor, lang_mask: Tensor
-               ) -> PrefixEncoding:
-        return self.backbone.encode(images, camera_mask, self.state_proj(state), lang_ids, lang_mask)
+    def encode(self, images: Tensor, camera_mask: Tensor, state: Tensor, lang_ids: Tensor, lang_mask: Tensor,
+               features: Tensor | None = None) -> PrefixEncoding:
+        return self.backbone.encode(images, camera_mask, self.state_proj(state), lang_ids, lang_mask, features=features)
 
     def memory_step(self, enc: PrefixEncoding, bank: BankState, t: Tensor
                     ) -> tuple[Tensor | None, Tensor | None, BankState]:
@@ -157,6 +157,7 @@ class SmolMemPolicy(PreTrainedPolicy):
         self.state_dim = config.robot_state_feature.shape[0] if config.robot_state_feature else 0
         self.action_dim = config.action_feature.shape[0]
         self.model = SmolMemModel(config, max(1, self.state_dim), self.action_dim, len(self.camera_keys))
+        self._feature_cache: dict[int, Tensor] = {}  # dataset frame index -> frozen vision features (bf16)
         if config.world_model_path and load_world_model:  # a saved stage-2 checkpoint carries its world model
             self.load_world_model(config.world_model_path)
         if config.training_stage == "policy" and config.use_world_model:
@@ -232,11 +233,35 @@ class SmolMemPolicy(PreTrainedPolicy):
         return images, torch.stack(cam_mask, dim=1), state, batch[OBS_LANGUAGE_TOKENS], \
             batch[OBS_LANGUAGE_ATTENTION_MASK].bool()
 
-    def _encode_frames(self, images, cam_mask, state, lang_ids, lang_mask) -> PrefixEncoding:
+    def _encode_frames(self, images, cam_mask, state, lang_ids, lang_mask, features=None) -> PrefixEncoding:
         """Encode all G frames of a (B, G, ...) batch at once -> a B*G batch (frame-major inside each sample)."""
         b, g = images.shape[:2]
         return self.model.encode(images.flatten(0, 1), cam_mask.repeat_interleave(g, 0), state.flatten(0, 1),
-                                 lang_ids.repeat_interleave(g, 0), lang_mask.repeat_interleave(g, 0))
+                                 lang_ids.repeat_interleave(g, 0), lang_mask.repeat_interleave(g, 0), features)
+
+    def _cached_features(self, batch: dict[str, Tensor], images: Tensor, frame_valid: Tensor) -> Tensor | None:
+        """Vision features (B*G, C, 64, F) from the RAM cache, computing and storing the frames it lacks."""
+        if not self.config.cache_vision_features or "index" not in batch or "frame_index" not in batch:
+            return None
+        b, g = images.shape[:2]
+        offsets = torch.tensor(self.config.group_offsets, device=images.device)
+        now, frame = batch["index"].reshape(b, 1).long(), batch["frame_index"].reshape(b, 1).long()
+        # LeRobot clamps frames before the episode start to its first frame
+        keys = torch.where(frame + offsets >= 0, now + offsets, now - frame).flatten().tolist()
+        todo = [i for i, k in enumerate(keys) if k not in self._feature_cache]
+        if todo:
+            bb = self.model.backbone
+            flat = images.flatten(0, 1)[todo]
+            with torch.no_grad():
+                new = bb.vision_features(flat.flatten(0, 1).to(bb.vision_dtype)).reshape(len(todo), flat.shape[1],
+                                                                                        TOKENS_PER_FRAME, -1)
+            for i, f in zip(todo, new.to(torch.bfloat16), strict=True):
+                if len(self._feature_cache) < self.config.max_cached_frames:
+                    self._feature_cache[keys[i]] = f
+            fresh = dict(zip(todo, new, strict=True))
+        else:
+            fresh = {}
+        return torch.stack([fresh[i] if i in fresh else self._feature_cache[k].float() for i, k in enumerate(keys)])
 
     # ---------------------------------------------------------------- training
     def get_optim_params(self):
@@ -252,10 +277,11 @@ class SmolMemPolicy(PreTrainedPolicy):
         offsets = self.config.group_offsets
         if g != len(offsets):
             raise SmolMemError(f"expected {len(offsets)} frames per sample (memory group), got {g}")
-        enc = self._encode_frames(images, cam_mask, state, lang_ids, lang_mask)
         state_pad = batch.get(f"{OBS_STATE}_is_pad")
         frame_valid = ~state_pad.bool() if state_pad is not None else torch.ones(b, g, dtype=torch.bool,
                                                                                   device=images.device)
+        features = self._cached_features(batch, images, frame_valid)
+        enc = self._encode_frames(images, cam_mask, state, lang_ids, lang_mask, features)
         now = batch.get("frame_index", torch.zeros(b, device=images.device)).reshape(b).float()
         actions, action_pad = batch[ACTION], batch.get(f"{ACTION}_is_pad")
         if actions.shape[-1] != self.action_dim:
