@@ -308,3 +308,14 @@ def test_vision_feature_cache_reuses_frames_and_keeps_the_loss(monkeypatch):
     uncached.load_state_dict(policy.state_dict())
     torch.manual_seed(1)
     torch.testing.assert_close(uncached.forward(batch)[0], first, atol=2e-2, rtol=0)
+
+
+def test_inference_dtype_applies_at_inference_and_training_restores_fp32(tmp_path):
+    make_policy(inference_dtype="bfloat16").save_pretrained(tmp_path / "ckpt")
+    loaded = SmolMemPolicy.from_pretrained(tmp_path / "ckpt")
+    assert loaded.model.expert.action_in.weight.dtype == torch.float32  # nothing cast until inference
+    loaded.predict_action_chunk(frame_batch())
+    assert loaded.model.expert.action_in.weight.dtype == torch.bfloat16
+    assert loaded.model.per_memory.fusion.proj.weight.dtype == torch.float32
+    loaded.train()
+    assert loaded.model.expert.action_in.weight.dtype == torch.float32

@@ -70,6 +70,10 @@ class SmolMemConfig(PreTrainedConfig):
     cache_vision_features: bool = False
     max_cached_frames: int = 20000
 
+    # CPU inference: torch threads (None leaves torch's default); bf16 weights for backbone and expert.
+    cpu_threads: int | None = None
+    inference_dtype: str = "float32"  # "bfloat16" applies set_inference_dtype when the policy is loaded for eval
+
     checkpoint_format: int = CHECKPOINT_FORMAT
 
     # Optimiser (SmolVLA's defaults)
@@ -96,6 +100,8 @@ class SmolMemConfig(PreTrainedConfig):
             raise ValueError("--policy.memory_fusion must be 'gate' or 'add'")
         if self.training_stage not in ("world_model", "policy"):
             raise ValueError("--policy.training_stage must be 'world_model' or 'policy'")
+        if self.inference_dtype not in ("float32", "bfloat16"):
+            raise ValueError("--policy.inference_dtype must be 'float32' or 'bfloat16'")
         if self.training_stage == "world_model" and not self.use_world_model:
             raise ValueError("training_stage=world_model needs use_world_model=true")
 

@@ -158,6 +158,7 @@ class SmolMemPolicy(PreTrainedPolicy):
         self.action_dim = config.action_feature.shape[0]
         self.model = SmolMemModel(config, max(1, self.state_dim), self.action_dim, len(self.camera_keys))
         self._feature_cache: dict[int, Tensor] = {}  # dataset frame index -> frozen vision features (bf16)
+        self._bf16 = False
         if config.world_model_path and load_world_model:  # a saved stage-2 checkpoint carries its world model
             self.load_world_model(config.world_model_path)
         if config.training_stage == "policy" and config.use_world_model:
@@ -318,9 +319,23 @@ class SmolMemPolicy(PreTrainedPolicy):
         return loss, {"world_model_loss": loss.item()}
 
     # ---------------------------------------------------------------- inference
+    def _apply_inference_dtype(self) -> None:
+        """`--policy.inference_dtype=bfloat16` takes effect at the first inference call in eval mode."""
+        if self.config.inference_dtype == "bfloat16" and not self.training and not self._bf16:
+            self.set_inference_dtype(torch.bfloat16)
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        if mode and getattr(self, "_bf16", False):
+            logger.warning("training after bf16 inference: the action expert goes back to float32")
+            self.model.expert.float()
+            self._bf16 = False
+        return self
+
     @torch.no_grad()
     def observe(self, batch: dict[str, Tensor]) -> None:
         """Encode the current frame and write it to memory without predicting actions."""
+        self._apply_inference_dtype()
         images, cam_mask, state, lang_ids, lang_mask = self._inputs(batch)
         enc = self._encode_frames(images[:, -1:], cam_mask, state[:, -1:], lang_ids, lang_mask)
         t = torch.full((enc.cognitive.shape[0],), float(self._step), device=enc.cognitive.device)
@@ -355,6 +370,7 @@ class SmolMemPolicy(PreTrainedPolicy):
         for module in self.model.backbone.frozen_modules():
             module.to(dtype)
         self.model.expert.to(dtype)
+        self._bf16 = dtype == torch.bfloat16
 
     # ---------------------------------------------------------------- checkpoints
     def load_world_model(self, path: str | Path) -> None:
@@ -395,4 +411,7 @@ class SmolMemPolicy(PreTrainedPolicy):
             raise SmolMemError(f"{pretrained_name_or_path} was saved by a newer smolmem (checkpoint format "
                                f"{config.checkpoint_format}, this one reads {CHECKPOINT_FORMAT}): upgrade smolmem")
         kwargs.setdefault("load_world_model", False)  # its weights are in this checkpoint already
-        return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
+        policy = super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
+        if config.cpu_threads:
+            torch.set_num_threads(config.cpu_threads)
+        return policy
