@@ -97,14 +97,13 @@ class ExpertLayer(nn.Module):
     def forward(self, x: Tensor, ctx: LayerContext | None) -> Tensor:
         h = self.norm1(x)
         q = self._heads(self.q_proj(h), self.s.heads)
-        rep = self.s.heads // self.s.kv_heads
+        gqa = self.s.heads != self.s.kv_heads  # grouped-query attention without copying K/V per head
         if self.cross:
-            k, v = ctx.k.repeat_interleave(rep, 1), ctx.v.repeat_interleave(rep, 1)
-            out = F.scaled_dot_product_attention(q, k, v, attn_mask=ctx.mask[:, None, None, :])
+            out = F.scaled_dot_product_attention(q, ctx.k, ctx.v, attn_mask=ctx.mask[:, None, None, :], enable_gqa=gqa)
         else:
-            k = self._heads(self.k_proj(h), self.s.kv_heads).repeat_interleave(rep, 1)
-            v = self._heads(self.v_proj(h), self.s.kv_heads).repeat_interleave(rep, 1)
-            out = F.scaled_dot_product_attention(q, k, v, is_causal=True)
+            k = self._heads(self.k_proj(h), self.s.kv_heads)
+            v = self._heads(self.v_proj(h), self.s.kv_heads)
+            out = F.scaled_dot_product_attention(q, k, v, is_causal=True, enable_gqa=gqa)
         x = x + self.o_proj(out.transpose(1, 2).reshape(x.shape[0], x.shape[1], -1))
         return x + self.mlp(self.norm2(x))
 
