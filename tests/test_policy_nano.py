@@ -54,3 +54,13 @@ def test_nano_predicts_and_takes_a_training_step(nano_policy):
     loss.backward()
     assert nano_policy.model.backbone.connector[0].weight.grad is not None  # trained through the frozen LM
     assert nano_policy.model.backbone.lm.layers[0].mlp.up_proj.weight.grad is None  # frozen
+
+
+def test_nano_processor_step_tokenizes_and_truncates_with_a_warning(caplog):
+    from smolmem.policy.tokenizer import SmolMemTokenizerStep
+
+    step = SmolMemTokenizerStep(backbone="nano", max_length=8)
+    with caplog.at_level("WARNING"):
+        out = step._tokenize_text(["pick up the red cube and put it in the blue bowl on the left", "touch the spot"])
+    assert out["input_ids"].shape == (2, 8) and "truncated" in caplog.text
+    assert out["attention_mask"][1].sum() < 8  # the short one is padded, not truncated

@@ -394,6 +394,22 @@ class SmolMemPolicy(PreTrainedPolicy):
         super()._save_pretrained(save_directory, state_dict)
 
     @classmethod
+    def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
+        """LeRobot's loader, quiet about the frozen pretrained backbone that checkpoints leave out on purpose."""
+        from lerobot.policies.utils import log_model_loading_keys
+        from lerobot.utils.device_utils import resolve_safetensors_device
+        from safetensors.torch import load_model
+
+        missing, unexpected = load_model(model, model_file, strict=False, device=resolve_safetensors_device(map_location))
+        if model.config.backbone != "tiny":
+            missing = [k for k in missing if not k.startswith(PRETRAINED_PREFIXES)]
+        if strict and (missing or unexpected):
+            raise SmolMemError(f"checkpoint {model_file} does not match this SmolMem config: missing {missing[:5]}, "
+                               f"unexpected {unexpected[:5]}")
+        log_model_loading_keys(missing, unexpected)
+        return model
+
+    @classmethod
     def from_pretrained(cls, pretrained_name_or_path, *, config=None, **kwargs):
         if config is None:
             from lerobot.configs.policies import PreTrainedConfig

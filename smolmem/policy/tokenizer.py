@@ -73,7 +73,7 @@ class SmolMemTokenizerStep(TokenizerProcessorStep):
     def _tokenize_text(self, text):
         texts = [text] if isinstance(text, str) else list(text)
         for t in texts:
-            n = len(self.input_tokenizer(t, max_length=10_000, truncation=False, padding="longest")["input_ids"][0])
+            n = len(self.input_tokenizer([t], max_length=10_000, truncation=False, padding="longest")["input_ids"][0])
             if n > self.max_length:
                 logger.warning("instruction has %d tokens, over the limit of %d; it is truncated: %r",
                                n, self.max_length, t[:80])
