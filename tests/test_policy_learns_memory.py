@@ -7,11 +7,10 @@ carries no information and it stays near chance.
 
 import pytest
 import torch
+from test_policy import CAMS, lang, make_policy
 
 from smolmem.policy.memory import BankState
 from smolmem.policy.modeling_smolmem import _select
-
-from test_policy import CAMS, lang, make_policy
 
 COLORS = torch.eye(3)
 

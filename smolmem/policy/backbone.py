@@ -14,6 +14,7 @@ token, which has seen the images and the instruction). Prefix order: images, sta
 
 from __future__ import annotations
 
+import abc
 import logging
 from dataclasses import dataclass
 
@@ -36,7 +37,7 @@ class PrefixEncoding:
     cognitive: Tensor  # (B, hidden)
 
 
-class Backbone(nn.Module):
+class Backbone(nn.Module, abc.ABC):
     """Shared prefix logic; subclasses provide `vision_features`, `connector`, `lm` and `tokenizer`."""
 
     feature_dim: int
@@ -63,9 +64,9 @@ class Backbone(nn.Module):
     def heads(self) -> int:
         return self.lm.config.num_attention_heads
 
+    @abc.abstractmethod
     def vision_features(self, images: Tensor) -> Tensor:
         """(N, 3, H, W) in [0, 1] -> (N, 64, feature_dim), frozen."""
-        raise NotImplementedError
 
     def _connector_dtype(self) -> torch.dtype:
         params = list(self.connector.parameters())

@@ -6,6 +6,7 @@ the belt runs) and returns actions in LeRobot units, exactly what a teleoperator
 
 from __future__ import annotations
 
+import abc
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -33,7 +34,7 @@ class Waypoint:
     steps: int
 
 
-class WaypointExpert:
+class WaypointExpert(abc.ABC):
     """Follows a task-specific list of waypoints; subclasses write `plan`."""
 
     def __init__(self, env: TwinEnv):
@@ -53,8 +54,9 @@ class WaypointExpert:
         self._seg_step = 0
         self._from = (start_pos, self.natural_yaw(start_pos), float(env.arm.rest_pose_deg[5]))
 
+    @abc.abstractmethod
     def plan(self) -> list[Waypoint]:
-        raise NotImplementedError
+        """The episode's waypoints, from the task's privileged episode state."""
 
     def act(self) -> np.ndarray:
         """Action for the env's current step, in LeRobot units."""

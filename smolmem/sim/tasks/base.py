@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import abc
 from dataclasses import dataclass, field
 
 import mujoco
@@ -26,33 +27,35 @@ class EpisodeState:
     extras: dict = field(default_factory=dict)
 
 
-class Task:
+class Task(abc.ABC):
     """A twin task. Subclasses add objects in `build`, then `bind` ids after compilation."""
 
     name: str = ""
     max_steps: int = 200
 
+    @abc.abstractmethod
     def build(self, spec: mujoco.MjSpec) -> None:
-        raise NotImplementedError
+        """Add this task's bodies and geoms to the scene."""
 
+    @abc.abstractmethod
     def bind(self, model: mujoco.MjModel) -> None:
-        raise NotImplementedError
+        """Look up ids in the compiled model."""
 
+    @abc.abstractmethod
     def reset(self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator,
               cue_rng: np.random.Generator, options: dict) -> EpisodeState:
         """Place objects for a new episode. `cue_rng` is a stream no layout draw may use."""
-        raise NotImplementedError
 
     def hold_pose(self, step: int) -> bool:
         """True while the arm must stay at its start pose (its action is ignored)."""
         return False
 
-    def before_step(self, model: mujoco.MjModel, data: mujoco.MjData, step: int) -> None:
-        """Update anything that changes with time (e.g. a cue's visibility) before physics runs."""
+    def before_step(self, model: mujoco.MjModel, data: mujoco.MjData, step: int) -> None:  # noqa: B027
+        """Update anything that changes with time (e.g. a cue's visibility) before physics runs; default: nothing."""
 
+    @abc.abstractmethod
     def evaluate(self, model: mujoco.MjModel, data: mujoco.MjData, tcp: np.ndarray) -> tuple[bool, bool]:
         """Return (success, failed) after a step."""
-        raise NotImplementedError
 
 
 def add_cube(spec: mujoco.MjSpec, name: str, rgba=(0.8, 0.1, 0.1, 1.0)) -> None:
