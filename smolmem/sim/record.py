@@ -21,7 +21,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import gymnasium as gym
-import numpy as np
 
 from smolmem.errors import SmolMemError
 from smolmem.sim import env_id
@@ -205,11 +204,3 @@ def _check_compatible(meta, features: dict, root: Path) -> None:
                 f"cannot resume {root}: its feature '{key}' is {have and tuple(have['shape'])}, this run records "
                 f"{tuple(feat['shape'])}; use the same --image-size/--cameras as the first run, or a new --root"
             )
-
-
-def episode_frames(dataset, episode: int) -> tuple[np.ndarray, list[str]]:
-    """All frames of one episode as (states, camera keys); a small helper for viewers and tests."""
-    ep = dataset.meta.episodes[episode]
-    start, stop = ep["dataset_from_index"], ep["dataset_to_index"]
-    states = np.stack([dataset.hf_dataset[i]["observation.state"].numpy() for i in range(start, stop)])
-    return states, list(dataset.meta.video_keys)

@@ -76,6 +76,6 @@ class PickPlace(Task):
         cube = data.xpos[self.cube_body]
         in_target = np.linalg.norm(cube[:2] - self.target_xy) < (0.035 if self.use_bowl else 0.03)
         resting = cube[2] < 0.03 and np.linalg.norm(data.cvel[self.cube_body][3:]) < 0.05
-        released = np.linalg.norm(tcp[:2] - cube[:2]) > 0.0 and tcp[2] - cube[2] > 0.02
+        released = tcp[2] - cube[2] > 0.02  # the gripper has let go and moved up
         fell = cube[2] < -0.05
         return bool(in_target and resting and released), bool(fell)
