@@ -84,7 +84,7 @@ def test_no_future_frame_reaches_an_earlier_step():
 
     def record(ctx, actions, pad):
         outputs.append(policy.model.expert(x, t, ctx))
-        return outputs[-1].sum() * 0
+        return outputs[-1].sum(dim=(1, 2)) * 0  # a per-sample loss of zero
 
     policy.model.flow_loss = record
     batch = train_batch(policy)
@@ -319,3 +319,14 @@ def test_inference_dtype_applies_at_inference_and_training_restores_fp32(tmp_pat
     assert loaded.model.per_memory.fusion.proj.weight.dtype == torch.float32
     loaded.train()
     assert loaded.model.expert.action_in.weight.dtype == torch.float32
+
+
+def test_reduction_none_gives_one_loss_per_sample():
+    policy = make_policy()
+    batch = train_batch(policy)
+    torch.manual_seed(0)
+    per_sample, _ = policy.forward(batch, reduction="none")
+    torch.manual_seed(0)
+    mean, _ = policy.forward(batch)
+    assert per_sample.shape == (2,)
+    torch.testing.assert_close(per_sample.mean(), mean)

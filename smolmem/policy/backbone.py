@@ -32,7 +32,6 @@ class PrefixEncoding:
     layer_kv: list[tuple[Tensor, Tensor]]  # per kept LM layer: (B, kv_heads, T, head_dim) keys and values
     prefix_mask: Tensor  # (B, T) True where a prefix position is real
     visual_features: Tensor  # (B, C, 64, feature_dim): frozen vision features (world-model targets)
-    visual_tokens: Tensor  # (B, C, 64, hidden): after the connector, as fed to the LM
     camera_mask: Tensor  # (B, C) True where the camera was present
     cognitive: Tensor  # (B, hidden)
 
@@ -107,7 +106,7 @@ class Backbone(nn.Module, abc.ABC):
         layer_kv = [(cache.layers[i].keys, cache.layers[i].values) for i in range(self.num_layers)]
         last = c * TOKENS_PER_FRAME + lang_mask.long().sum(1)  # last instruction token (or the state token)
         cognitive = out.last_hidden_state[torch.arange(b, device=embeds.device), last]
-        return PrefixEncoding(layer_kv, mask, features, tokens, camera_mask, cognitive.float())
+        return PrefixEncoding(layer_kv, mask, features, camera_mask, cognitive.float())
 
     @property
     def lm_dtype(self) -> torch.dtype:

@@ -44,7 +44,8 @@ class SmolVLM2Backbone(Backbone):
             raise SmolMemError(f"image_size {image_size} cannot give {TOKENS_PER_FRAME} tokens per frame with "
                                f"{vcfg.patch_size}-px patches: use 512 (as SmolVLA) or 256 (CPU mode)")
         self.image_size = image_size
-        self.pixel_shuffle = model.connector.pixel_shuffle
+        # transformers' pixel shuffle uses no weights; keep the function, not the (maybe unused) connector
+        self._pixel_shuffle = type(model.connector).pixel_shuffle
         if self.scale == model.connector.scale_factor:
             self.frozen_connector = model.connector  # pretrained, frozen: its 64 outputs are the features
             self.feature_dim = self.lm.config.hidden_size
@@ -67,4 +68,4 @@ class SmolVLM2Backbone(Backbone):
         hidden = self.vision(pixel_values=(images * 2 - 1).to(dtype)).last_hidden_state
         if self.frozen_connector is not None:
             return self.frozen_connector(hidden).float()
-        return self.pixel_shuffle(hidden, self.scale).float()
+        return self._pixel_shuffle(None, hidden, self.scale).float()

@@ -52,7 +52,7 @@ def expert_intermediate_size(width: int, multiple: int = 256) -> int:
 
 def _select(enc: PrefixEncoding, idx: Tensor) -> PrefixEncoding:
     return PrefixEncoding([(k[idx], v[idx]) for k, v in enc.layer_kv], enc.prefix_mask[idx], enc.visual_features[idx],
-                          enc.visual_tokens[idx], enc.camera_mask[idx], enc.cognitive[idx])
+                          enc.camera_mask[idx], enc.cognitive[idx])
 
 
 class SmolMemModel(nn.Module):
@@ -126,7 +126,8 @@ class SmolMemModel(nn.Module):
         return self.expert.build_context(enc.layer_kv, enc.prefix_mask, extra, extra_mask)
 
     def flow_loss(self, ctx, actions: Tensor, pad: Tensor) -> Tensor:
-        """Flow matching: t ~ Beta(1.5, 1), x_t = t*noise + (1-t)*actions, target noise - actions; masked MSE."""
+        """Flow matching: t ~ Beta(1.5, 1), x_t = t*noise + (1-t)*actions, target noise - actions; masked MSE
+        per sample (B,)."""
         cfg = self.config
         b = actions.shape[0]
         t = sample_time_beta(b, actions.device, alpha=cfg.time_beta_alpha, beta=cfg.time_beta_beta, scale=0.999,
@@ -136,7 +137,7 @@ class SmolMemModel(nn.Module):
         v = self.expert(x_t, t, ctx)
         err = F.mse_loss(v, noise - actions, reduction="none").mean(-1)
         keep = (~pad).float()
-        return (err * keep).sum() / keep.sum().clamp(min=1)
+        return (err * keep).sum(1) / keep.sum(1).clamp(min=1)
 
     def sample_actions(self, ctx, batch_size: int, action_dim: int, device, noise: Tensor | None = None) -> Tensor:
         if noise is None:
@@ -184,7 +185,7 @@ class SmolMemPolicy(PreTrainedPolicy):
         self._bank = BankState.from_tensors({k: v.to(self.config.device or "cpu") for k, v in tensors.items()})
 
     # ---------------------------------------------------------------- inputs
-    def _inputs(self, batch: dict[str, Tensor], frames: int | None = None):
+    def _inputs(self, batch: dict[str, Tensor]):
         """Images (B, G, C, 3, H, W), camera mask (B, C), state (B, G, S), language (B, L)."""
         extra = [k for k in batch if k.startswith("observation.images.") and not k.endswith("_is_pad")
                  and k not in self.camera_keys]
@@ -214,11 +215,7 @@ class SmolMemPolicy(PreTrainedPolicy):
             else:
                 imgs.append(torch.zeros(b, g, 3, h, w, device=ref.device))
                 cam_mask.append(torch.zeros(b, dtype=torch.bool, device=ref.device))
-        images = torch.stack(imgs, dim=2)
-        if self.config.backbone == "nano" and images.shape[-1] != self.config.image_size:
-            flat = F.interpolate(images.flatten(0, 2), size=(self.config.image_size,) * 2, mode="bilinear",
-                                 align_corners=False)
-            images = flat.view(*images.shape[:3], *flat.shape[1:])
+        images = torch.stack(imgs, dim=2)  # each backbone resizes to its own input size
         state = batch.get(OBS_STATE)
         if state is None and (self.config.training_stage == "world_model" or not self.state_dim):
             state = torch.zeros(b, g, max(1, self.state_dim), device=ref.device)  # not used by this stage
@@ -240,7 +237,7 @@ class SmolMemPolicy(PreTrainedPolicy):
         return self.model.encode(images.flatten(0, 1), cam_mask.repeat_interleave(g, 0), state.flatten(0, 1),
                                  lang_ids.repeat_interleave(g, 0), lang_mask.repeat_interleave(g, 0), features)
 
-    def _cached_features(self, batch: dict[str, Tensor], images: Tensor, frame_valid: Tensor) -> Tensor | None:
+    def _cached_features(self, batch: dict[str, Tensor], images: Tensor) -> Tensor | None:
         """Vision features (B*G, C, 64, F) from the RAM cache, computing and storing the frames it lacks."""
         if not self.config.cache_vision_features or "index" not in batch or "frame_index" not in batch:
             return None
@@ -271,8 +268,9 @@ class SmolMemPolicy(PreTrainedPolicy):
         return [p for n, p in self.named_parameters() if p.requires_grad and ".world_model." not in f".{n}"]
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
+        """Training loss: the mean, or one value per sample with reduction="none" (LeRobot's sample weighting)."""
         if self.config.training_stage == "world_model":
-            return self._world_model_loss(batch)
+            return self._world_model_loss(batch, reduction)
         images, cam_mask, state, lang_ids, lang_mask = self._inputs(batch)
         b, g = images.shape[:2]
         offsets = self.config.group_offsets
@@ -281,7 +279,7 @@ class SmolMemPolicy(PreTrainedPolicy):
         state_pad = batch.get(f"{OBS_STATE}_is_pad")
         frame_valid = ~state_pad.bool() if state_pad is not None else torch.ones(b, g, dtype=torch.bool,
                                                                                   device=images.device)
-        features = self._cached_features(batch, images, frame_valid)
+        features = self._cached_features(batch, images)
         enc = self._encode_frames(images, cam_mask, state, lang_ids, lang_mask, features)
         now = batch.get("frame_index", torch.zeros(b, device=images.device)).reshape(b).float()
         actions, action_pad = batch[ACTION], batch.get(f"{ACTION}_is_pad")
@@ -290,7 +288,7 @@ class SmolMemPolicy(PreTrainedPolicy):
         if action_pad is None:
             action_pad = torch.zeros(actions.shape[:2], dtype=torch.bool, device=actions.device)
         bank = BankState()
-        losses = []
+        losses, weights = [], []
         rows = torch.arange(b, device=images.device) * g
         for i, off in enumerate(offsets):
             enc_i = _select(enc, rows + i)
@@ -300,10 +298,14 @@ class SmolMemPolicy(PreTrainedPolicy):
             chunk = actions[:, start:start + self.config.chunk_size]
             pad = action_pad[:, start:start + self.config.chunk_size] | ~frame_valid[:, i:i + 1]
             losses.append(self.model.flow_loss(ctx, chunk, pad))
-        loss = torch.stack(losses).mean()
-        return loss, {"flow_loss": loss.item(), "frames": g}
+            weights.append(frame_valid[:, i].float())
+        # per sample: the mean over its valid frames (frames before the episode start carry no loss)
+        w = torch.stack(weights, 1)
+        per_sample = (torch.stack(losses, 1) * w).sum(1) / w.sum(1).clamp(min=1)
+        loss = per_sample.mean()
+        return (per_sample if reduction == "none" else loss), {"flow_loss": loss.item(), "frames": g}
 
-    def _world_model_loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+    def _world_model_loss(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         images, cam_mask, _, _, _ = self._inputs(batch)
         b, g = images.shape[:2]
         if g != 2:
@@ -315,8 +317,9 @@ class SmolMemPolicy(PreTrainedPolicy):
         if future_pad is not None:
             mask = mask & ~future_pad[:, 1:2].bool()
         pred = self.model.world_model(feats[:, 0], token_mask=mask)
-        loss = distillation_loss(pred, feats[:, 1], mask)
-        return loss, {"world_model_loss": loss.item()}
+        per_sample = distillation_loss(pred, feats[:, 1], mask, per_sample=True)
+        loss = per_sample.mean()
+        return (per_sample if reduction == "none" else loss), {"world_model_loss": loss.item()}
 
     # ---------------------------------------------------------------- inference
     def _apply_inference_dtype(self) -> None:
@@ -357,7 +360,7 @@ class SmolMemPolicy(PreTrainedPolicy):
         if not self._queue:
             chunk = self.predict_action_chunk(batch)
             self._queue.extend(chunk[:, : self.config.n_action_steps].transpose(0, 1))
-        elif self.config.use_memory and self._step % max(1, self.config.observe_every) == 0:
+        elif self.config.memory_on and self._step % max(1, self.config.observe_every) == 0:
             self.observe(batch)
         self._step += 1
         return self._queue.popleft()

@@ -49,14 +49,14 @@ class LatentWorldModel(nn.Module):
         return self.out_proj(self.norm(x[:, :n]))
 
 
-def distillation_loss(pred: Tensor, target: Tensor, mask: Tensor | None = None) -> Tensor:
-    """Cosine distance plus smooth-L1 on normalised features, averaged over valid tokens."""
+def distillation_loss(pred: Tensor, target: Tensor, mask: Tensor | None = None, per_sample: bool = False) -> Tensor:
+    """Cosine distance plus smooth-L1 on normalised features, averaged over valid tokens (per sample if asked)."""
     target = target.detach()
     per_token = (1 - F.cosine_similarity(pred, target, dim=-1)) + F.smooth_l1_loss(
         F.layer_norm(pred, pred.shape[-1:]), F.layer_norm(target, target.shape[-1:]), reduction="none").mean(-1)
-    if mask is None:
-        return per_token.mean()
-    mask = mask.to(per_token.dtype)
+    mask = torch.ones_like(per_token) if mask is None else mask.to(per_token.dtype)
+    if per_sample:
+        return (per_token * mask).sum(1) / mask.sum(1).clamp(min=1)
     return (per_token * mask).sum() / mask.sum().clamp(min=1)
 
 

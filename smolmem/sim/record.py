@@ -25,7 +25,7 @@ import gymnasium as gym
 from smolmem.errors import SmolMemError
 from smolmem.sim import env_id
 from smolmem.sim.arms import MOTOR_NAMES, get_arm
-from smolmem.sim.experts import make_expert
+from smolmem.sim.experts import run_expert_episode
 from smolmem.sim.scene import SIM_FPS
 
 logger = logging.getLogger(__name__)
@@ -167,18 +167,15 @@ def _interrupts_deferred():
 
 
 def _run_episode(env: gym.Env, seed: int) -> tuple[list[dict], bool]:
-    obs, info = env.reset(seed=seed)
-    expert = make_expert(env)
-    frames = []
-    while True:
-        action = expert.act()
+    """One expert episode as LeRobot frames (observation before each action, the action, the instruction)."""
+    frames: list[dict] = []
+
+    def keep(obs: dict, action, info: dict) -> None:
         frame = {"observation.state": obs["agent_pos"], "action": action, "task": info["task"]}
-        for cam, img in obs["pixels"].items():
-            frame[f"observation.images.{cam}"] = img
+        frame.update({f"observation.images.{cam}": img for cam, img in obs["pixels"].items()})
         frames.append(frame)
-        obs, _, terminated, truncated, info = env.step(action)
-        if terminated or truncated:
-            return frames, bool(info["is_success"])
+
+    return frames, run_expert_episode(env, seed, on_step=keep)
 
 
 def _write_record_state(root: Path, cfg: RecordConfig, next_seed_offset: int) -> None:
