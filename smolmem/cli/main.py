@@ -7,6 +7,7 @@ import logging
 import sys
 
 from smolmem.cli import demo, info, sim, train
+from smolmem.cli import eval as eval_cli
 from smolmem.errors import SmolMemError
 
 
@@ -20,6 +21,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_parser(sub)
     sim.add_parser(sub)
     train.add_parser(sub)
+    eval_cli.add_parser(sub)
     info.add_parser(sub)
     return parser
 

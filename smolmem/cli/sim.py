@@ -50,7 +50,9 @@ def add_parser(sub) -> None:
 
 def _add_twin_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", default="so101", help="so101 or so100 (default so101)")
-    p.add_argument("--task", default="CueRecall", help="PickPlace, CueRecall or Conveyor (default CueRecall)")
+    p.add_argument("--task", default="CueRecall",
+                   help="PickPlace, CueRecall or Conveyor (default CueRecall); record: several, comma-separated, "
+                        "take turns episode by episode in one multi-task dataset")
     p.add_argument("--image-size", type=int, default=128, help="camera resolution, square (default 128; 256 ok)")
     p.add_argument("--cameras", default="top,wrist", help="comma-separated cameras (default top,wrist)")
     p.add_argument("--no-randomization", action="store_true", help="switch domain randomisation off")
@@ -69,7 +71,7 @@ def _add_dataset_args(p: argparse.ArgumentParser) -> None:
 def _task_kwargs(args) -> dict:
     kwargs = {"num_spots": args.num_spots, "cue_steps": args.cue_steps, "delay_steps": args.delay_steps}
     kwargs = {k: v for k, v in kwargs.items() if v is not None}
-    if kwargs and args.task != "CueRecall":
+    if kwargs and "CueRecall" not in args.task.split(","):
         raise SmolMemError(f"--num-spots/--cue-steps/--delay-steps only apply to CueRecall, not {args.task}")
     return kwargs
 
@@ -98,8 +100,11 @@ def _validate_twin(args) -> None:
     from smolmem.sim.tasks import TASKS
 
     get_arm(args.robot)
-    if args.task not in TASKS:
-        raise SmolMemError(f"unknown task '{args.task}': choose one of {', '.join(TASKS)}")
+    tasks = [t.strip() for t in args.task.split(",")]
+    unknown = [t for t in tasks if t not in TASKS]
+    if unknown or not tasks:
+        raise SmolMemError(f"unknown task(s) {unknown or args.task!r}: choose from {', '.join(TASKS)} "
+                           "(several, comma-separated, record a multi-task dataset)")
     if args.image_size not in IMAGE_SIZES:
         raise SmolMemError(f"--image-size {args.image_size} is not supported: choose one of {IMAGE_SIZES}")
     bad = [c for c in _cameras(args) if c not in CAMERAS]
@@ -107,7 +112,7 @@ def _validate_twin(args) -> None:
         raise SmolMemError(f"camera(s) {bad or args.cameras!r} do not exist on the twin: choose from {','.join(CAMERAS)}")
     if getattr(args, "episodes", 1) < 1:
         raise SmolMemError("--episodes must be at least 1")
-    if args.task == "CueRecall":
+    if "CueRecall" in tasks:
         TASKS["CueRecall"](**_task_kwargs(args))  # validates K, cue and delay
 
 
@@ -165,6 +170,8 @@ def cmd_experts(args) -> int:
     from smolmem.sim.experts import run_expert_episode
 
     _validate_twin(args)
+    if "," in args.task:
+        raise SmolMemError("sim experts measures one task at a time: pass a single --task")
     env = gym.make(env_id(args.robot, args.task), image_size=args.image_size, cameras=_cameras(args),
                    domain_randomization=not args.no_randomization, **_task_kwargs(args))
     wins = 0

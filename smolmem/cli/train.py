@@ -5,11 +5,11 @@ Everything after `--` goes to both `lerobot-train` runs unchanged (e.g. `--batch
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 from smolmem.errors import SmolMemError
+from smolmem.training.lerobot_runs import run_lerobot_train
+from smolmem.training.presets import PRESETS, preset_args
 
 
 def add_parser(sub) -> None:
@@ -20,37 +20,35 @@ def add_parser(sub) -> None:
     p.add_argument("--repo-id", required=True, help="dataset id USER/NAME")
     p.add_argument("--root", type=Path, default=None, help="local dataset folder")
     p.add_argument("--output-dir", type=Path, required=True, help="runs go to OUTPUT_DIR/world_model and /policy")
-    p.add_argument("--backbone", default="nano", help="smolvlm2, nano or tiny (default nano)")
+    p.add_argument("--backbone", default="nano", help="smolvlm2, nano or tiny (default nano; a --preset sets its own)")
     p.add_argument("--world-model-steps", type=int, default=2000, help="stage-1 steps (0 skips the world model)")
     p.add_argument("--steps", type=int, default=20000, help="stage-2 (policy) steps")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
+    p.add_argument("--preset", default=None, choices=sorted(PRESETS),
+                   help="a tested argument set: nano-cpu (the demo's CPU recipe) or smolvlm2-gpu (one consumer GPU)")
     p.add_argument("lerobot_args", nargs="*", help="extra lerobot-train arguments (after --)")
     p.set_defaults(func=cmd_train)
 
 
-def _lerobot_train(args: list[str]) -> None:
-    cmd = [sys.executable, "-m", "lerobot.scripts.lerobot_train", *args]
-    print("$ lerobot-train " + " ".join(args), flush=True)
-    if subprocess.run(cmd).returncode != 0:
-        raise SmolMemError("lerobot-train failed (see its output above)")
+def _say(line: str) -> None:
+    print(line, flush=True)
 
 
 def cmd_train(args) -> int:
     out = args.output_dir
     if out.exists() and any(out.iterdir()):
         raise SmolMemError(f"{out} is not empty: choose a new --output-dir (lerobot-train will not overwrite a run)")
-    common = [f"--dataset.repo_id={args.repo_id}", "--policy.type=smolmem", f"--policy.backbone={args.backbone}",
-              f"--policy.device={args.device}", "--policy.push_to_hub=false", *args.lerobot_args]
+    backbone = [] if args.preset else [f"--policy.backbone={args.backbone}"]
+    common = [f"--dataset.repo_id={args.repo_id}", "--policy.type=smolmem", *backbone, f"--policy.device={args.device}",
+              "--policy.push_to_hub=false", *preset_args(args.preset), *args.lerobot_args]
     if args.root:
         common.append(f"--dataset.root={args.root}")
     wm_path = None
     if args.world_model_steps > 0:
-        _lerobot_train([*common, "--policy.training_stage=world_model", f"--steps={args.world_model_steps}",
-                        f"--save_freq={args.world_model_steps}", f"--output_dir={out / 'world_model'}"])
-        wm_path = out / "world_model" / "checkpoints" / "last" / "pretrained_model"
-    stage2 = [*common, "--policy.training_stage=policy", f"--steps={args.steps}", f"--save_freq={args.steps}",
-              f"--output_dir={out / 'policy'}"]
+        wm_path = run_lerobot_train([*common, "--policy.training_stage=world_model", f"--steps={args.world_model_steps}",
+                                     f"--save_freq={args.world_model_steps}"], out / "world_model", say=_say)
+    stage2 = [*common, "--policy.training_stage=policy", f"--steps={args.steps}", f"--save_freq={args.steps}"]
     stage2.append(f"--policy.world_model_path={wm_path}" if wm_path else "--policy.use_world_model=false")
-    _lerobot_train(stage2)
-    print(f"policy: {out / 'policy' / 'checkpoints' / 'last' / 'pretrained_model'}")
+    policy = run_lerobot_train(stage2, out / "policy", say=_say)
+    print(f"policy: {policy}")
     return 0

@@ -154,16 +154,25 @@ class TinyBackbone(Backbone):
 
 
 class NanoBackbone(Backbone):
-    """EfficientNet-Lite0 + SmolLM2-135M-Instruct (first 15 of 30 layers), both pretrained and offline."""
+    """EfficientNet-Lite0 + SmolLM2-135M-Instruct (first 15 of 30 layers), both pretrained and offline.
 
-    IMAGE_SIZE = 256
+    At 256 px the 8x8 grid is the network's last (stride-32, 1280-channel) feature map; the 128 px CPU
+    mode takes the stride-16 grid (8x8, 112 channels) and skips the last stages: 64 tokens either way,
+    about 8x less vision compute.
+    """
 
-    def __init__(self, vlm_layers: int | None = None):
+    STRIDE16_BLOCKS = 11  # blocks up to the last one at stride 16 (112 channels)
+
+    def __init__(self, vlm_layers: int | None = None, image_size: int = 256):
         super().__init__()
         from smolmem.policy.nano_parts import load_efficientnet_lite0, load_smollm2
 
-        self.vision = load_efficientnet_lite0()
-        self.feature_dim = 1280
+        if image_size not in (128, 256):
+            raise ValueError(f"the nano backbone takes --policy.image_size 256 (default) or 128 (CPU mode), "
+                             f"got {image_size}")
+        self.image_size = image_size
+        self.vision = load_efficientnet_lite0().to(memory_format=torch.channels_last)  # faster depthwise convs on CPU
+        self.feature_dim = 1280 if image_size == 256 else 112
         lm = load_smollm2()
         _cut_layers(lm, vlm_layers or lm.config.num_hidden_layers // 2)
         self.lm = lm
@@ -177,7 +186,17 @@ class NanoBackbone(Backbone):
         return [self.lm, self.vision]
 
     def vision_features(self, images: Tensor) -> Tensor:
-        if images.shape[-1] != self.IMAGE_SIZE or images.shape[-2] != self.IMAGE_SIZE:
-            images = F.interpolate(images, size=(self.IMAGE_SIZE, self.IMAGE_SIZE), mode="bilinear", align_corners=False)
-        x = self.vision.extract_features((images - self.mean) / self.std)  # (N, 1280, 8, 8)
-        return x.flatten(2).transpose(1, 2)
+        size = self.image_size
+        if images.shape[-1] != size or images.shape[-2] != size:
+            images = F.interpolate(images, size=(size, size), mode="bilinear", align_corners=False)
+        x = ((images - self.mean.to(images.dtype)) / self.std.to(images.dtype)).contiguous(
+            memory_format=torch.channels_last)
+        net = self.vision
+        if size == 256:
+            x = net.extract_features(x)  # (N, 1280, 8, 8)
+        else:
+            x = net._swish(net._bn0(net._conv_stem(x)))
+            rate = net._global_params.drop_connect_rate or 0.0
+            for idx, block in enumerate(net._blocks[: self.STRIDE16_BLOCKS]):
+                x = block(x, drop_connect_rate=rate * idx / len(net._blocks) if rate else None)  # (N, 112, 8, 8)
+        return x.flatten(2).transpose(1, 2).contiguous()

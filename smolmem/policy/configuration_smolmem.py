@@ -29,7 +29,7 @@ class SmolMemConfig(PreTrainedConfig):
     vlm_model_name: str = "HuggingFaceTB/SmolVLM2-500M-Video-Instruct"
     load_vlm_weights: bool = True  # False builds the architecture with random weights (benchmarks only)
     vlm_layers: int | None = None  # kept LM layers; default half of the model's
-    image_size: int = 256
+    image_size: int = 256  # nano: 256, or 128 (CPU mode, stride-16 grid); smolvlm2: 512 or 256
     tokenizer_max_length: int = 48
 
     # Action expert and flow matching
@@ -69,6 +69,10 @@ class SmolMemConfig(PreTrainedConfig):
     # (bf16, ~160 KB per camera-frame for nano). Only valid without image augmentation.
     cache_vision_features: bool = False
     max_cached_frames: int = 20000
+    # CPU training: keep the connector and state projection at their (seeded) initialisation. The whole prefix
+    # is then a fixed function of each frame, so with cache_vision_features its per-layer keys/values are cached
+    # too and the frozen language model runs once per dataset frame instead of forward+backward every step.
+    freeze_connector: bool = False
 
     # CPU inference: torch threads (None leaves torch's default); bf16 weights for backbone and expert.
     cpu_threads: int | None = None

@@ -38,7 +38,7 @@ def make_backbone(config: SmolMemConfig) -> Backbone:
     if config.backbone == "tiny":
         return TinyBackbone(vlm_layers=2 * config.vlm_layers if config.vlm_layers else 4)
     if config.backbone == "nano":
-        return NanoBackbone(config.vlm_layers)
+        return NanoBackbone(config.vlm_layers, config.image_size)
     from smolmem.policy.backbone_smolvlm2 import SmolVLM2Backbone
 
     return SmolVLM2Backbone(config.vlm_model_name, config.vlm_layers, config.image_size, config.load_vlm_weights)
@@ -164,6 +164,10 @@ class SmolMemPolicy(PreTrainedPolicy):
             self.load_world_model(config.world_model_path)
         if config.training_stage == "policy" and config.use_world_model:
             self.model.world_model.requires_grad_(False)  # stage 2: the world model is frozen
+        if config.freeze_connector:
+            self.model.backbone.connector.requires_grad_(False)
+            self.model.state_proj.requires_grad_(False)
+        self._prefix_cache: dict[int, tuple] = {}  # dataset frame index -> its whole prefix encoding (bf16)
         self.reset()
 
     # ---------------------------------------------------------------- episode state
@@ -237,15 +241,59 @@ class SmolMemPolicy(PreTrainedPolicy):
         return self.model.encode(images.flatten(0, 1), cam_mask.repeat_interleave(g, 0), state.flatten(0, 1),
                                  lang_ids.repeat_interleave(g, 0), lang_mask.repeat_interleave(g, 0), features)
 
-    def _cached_features(self, batch: dict[str, Tensor], images: Tensor) -> Tensor | None:
-        """Vision features (B*G, C, 64, F) from the RAM cache, computing and storing the frames it lacks."""
-        if not self.config.cache_vision_features or "index" not in batch or "frame_index" not in batch:
+    def _frame_keys(self, batch: dict[str, Tensor], b: int) -> list[int] | None:
+        """Dataset index of every (sample, group frame) at position sample * G + frame (the layout of
+        `_encode_frames`); None when the batch lacks indices."""
+        if "index" not in batch or "frame_index" not in batch:
             return None
-        b, g = images.shape[:2]
-        offsets = torch.tensor(self.config.group_offsets, device=images.device)
+        device = batch["index"].device
+        offsets = torch.tensor(self.config.group_offsets, device=device)
         now, frame = batch["index"].reshape(b, 1).long(), batch["frame_index"].reshape(b, 1).long()
         # LeRobot clamps frames before the episode start to its first frame
-        keys = torch.where(frame + offsets >= 0, now + offsets, now - frame).flatten().tolist()
+        return torch.where(frame + offsets >= 0, now + offsets, now - frame).flatten().tolist()
+
+    def _cached_prefix(self, batch: dict[str, Tensor], inputs) -> PrefixEncoding | None:
+        """With a frozen connector: whole prefix encodings (B*G frames) from the RAM cache, computing missing ones."""
+        images, cam_mask, state, lang_ids, lang_mask = inputs
+        b, g = images.shape[:2]
+        keys = self._frame_keys(batch, b) if self.config.cache_vision_features else None
+        if keys is None:
+            return None
+        todo = [i for i, k in enumerate(keys) if k not in self._prefix_cache]
+        fresh = {}
+        if todo:
+            rows = torch.tensor(todo, device=images.device)
+            sample = rows // g
+            with torch.no_grad():
+                enc = self.model.encode(images.flatten(0, 1)[rows], cam_mask[sample], state.flatten(0, 1)[rows],
+                                        lang_ids[sample], lang_mask[sample])
+            for j, i in enumerate(todo):
+                n = int(enc.prefix_mask[j].nonzero().max()) + 1  # real length (right padding dropped)
+                item = ([(k[j, :, :n].to(torch.bfloat16), v[j, :, :n].to(torch.bfloat16)) for k, v in enc.layer_kv],
+                        enc.prefix_mask[j, :n], enc.visual_features[j].to(torch.bfloat16), enc.camera_mask[j],
+                        enc.cognitive[j])
+                fresh[i] = item
+                if len(self._prefix_cache) < self.config.max_cached_frames:
+                    self._prefix_cache[keys[i]] = item
+        items = [fresh[i] if i in fresh else self._prefix_cache[k] for i, k in enumerate(keys)]
+        length = max(it[1].shape[0] for it in items)
+        dtype = self.model.backbone.lm_dtype
+
+        def pad(t: Tensor) -> Tensor:  # (kv_heads, n, d) -> (kv_heads, length, d)
+            return F.pad(t, (0, 0, 0, length - t.shape[1]))
+
+        layer_kv = [(torch.stack([pad(it[0][layer][0]) for it in items]).to(dtype),
+                     torch.stack([pad(it[0][layer][1]) for it in items]).to(dtype)) for layer in range(len(items[0][0]))]
+        mask = torch.stack([F.pad(it[1], (0, length - it[1].shape[0])) for it in items])
+        return PrefixEncoding(layer_kv, mask, torch.stack([it[2] for it in items]).float(),
+                              torch.stack([it[3] for it in items]), torch.stack([it[4] for it in items]).float())
+
+    def _cached_features(self, batch: dict[str, Tensor], images: Tensor) -> Tensor | None:
+        """Vision features (B*G, C, 64, F) from the RAM cache, computing and storing the frames it lacks."""
+        b, g = images.shape[:2]
+        keys = self._frame_keys(batch, b) if self.config.cache_vision_features else None
+        if keys is None:
+            return None
         todo = [i for i, k in enumerate(keys) if k not in self._feature_cache]
         if todo:
             bb = self.model.backbone
@@ -271,7 +319,8 @@ class SmolMemPolicy(PreTrainedPolicy):
         """Training loss: the mean, or one value per sample with reduction="none" (LeRobot's sample weighting)."""
         if self.config.training_stage == "world_model":
             return self._world_model_loss(batch, reduction)
-        images, cam_mask, state, lang_ids, lang_mask = self._inputs(batch)
+        inputs = self._inputs(batch)
+        images, cam_mask, state, lang_ids, lang_mask = inputs
         b, g = images.shape[:2]
         offsets = self.config.group_offsets
         if g != len(offsets):
@@ -279,8 +328,10 @@ class SmolMemPolicy(PreTrainedPolicy):
         state_pad = batch.get(f"{OBS_STATE}_is_pad")
         frame_valid = ~state_pad.bool() if state_pad is not None else torch.ones(b, g, dtype=torch.bool,
                                                                                   device=images.device)
-        features = self._cached_features(batch, images)
-        enc = self._encode_frames(images, cam_mask, state, lang_ids, lang_mask, features)
+        enc = self._cached_prefix(batch, inputs) if self.config.freeze_connector else None
+        if enc is None:
+            features = self._cached_features(batch, images)
+            enc = self._encode_frames(images, cam_mask, state, lang_ids, lang_mask, features)
         now = batch.get("frame_index", torch.zeros(b, device=images.device)).reshape(b).float()
         actions, action_pad = batch[ACTION], batch.get(f"{ACTION}_is_pad")
         if actions.shape[-1] != self.action_dim:

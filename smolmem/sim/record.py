@@ -42,7 +42,7 @@ class RecordConfig:
     repo_id: str
     root: Path
     robot: str = "so101"
-    task: str = "CueRecall"
+    task: str = "CueRecall"  # or several, comma-separated ("CueRecall,PickPlace"): kept episodes take turns
     episodes: int = 10
     image_size: int = 128
     cameras: tuple[str, ...] = ("top", "wrist")
@@ -53,7 +53,11 @@ class RecordConfig:
     # Episodes between commits (parquet footers + metadata on disk). A Ctrl-C always keeps every finished
     # episode; a hard kill (power loss, SIGKILL) can lose at most the episodes since the last commit.
     commit_every: int = 10
-    task_kwargs: dict | None = None
+    task_kwargs: dict | None = None  # CueRecall's num_spots/cue_steps/delay_steps (ignored by other tasks)
+
+    @property
+    def tasks(self) -> list[str]:
+        return [t.strip() for t in self.task.split(",") if t.strip()]
 
 
 def dataset_features(image_size: int, cameras: tuple[str, ...]) -> dict:
@@ -94,8 +98,9 @@ def record_dataset(cfg: RecordConfig, progress: Callable[[int, int, bool], None]
     arm = get_arm(cfg.robot)
     root = Path(cfg.root)
     check_output_root(root, cfg.resume)
-    env = gym.make(env_id(arm.name, cfg.task), image_size=cfg.image_size, cameras=cfg.cameras,
-                   domain_randomization=cfg.domain_randomization, **(cfg.task_kwargs or {}))
+    envs = [gym.make(env_id(arm.name, task), image_size=cfg.image_size, cameras=cfg.cameras,
+                     domain_randomization=cfg.domain_randomization,
+                     **((cfg.task_kwargs or {}) if task == "CueRecall" else {})) for task in cfg.tasks]
     features = dataset_features(cfg.image_size, cfg.cameras)
     done = 0
     attempt = 0
@@ -118,6 +123,7 @@ def record_dataset(cfg: RecordConfig, progress: Callable[[int, int, bool], None]
 
     try:
         while done < cfg.episodes:
+            env = envs[done % len(envs)]  # a function of the kept episodes, so a resume continues the turns
             frames, success = _run_episode(env, cfg.seed + attempt)
             attempt += 1
             if not success and not cfg.keep_failures:
@@ -141,7 +147,8 @@ def record_dataset(cfg: RecordConfig, progress: Callable[[int, int, bool], None]
             if progress:
                 progress(done, cfg.episodes, True)
     finally:
-        env.close()
+        for env in envs:
+            env.close()
         if ds is not None:  # interrupted or failed: keep every episode saved so far
             with _interrupts_deferred():
                 commit()

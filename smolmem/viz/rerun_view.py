@@ -33,3 +33,31 @@ def log_episode(dataset, episode: int, save_path: Path | None = None, spawn: boo
             rr.log(f"action/{name}", rr.Scalars(value))
     rr.log("task", rr.TextDocument(str(item["task"])), static=True)
     return save_path
+
+
+class RolloutRecording:
+    """Logs a policy rollout to an .rrd file: both cameras, joint positions and the memory gate per step."""
+
+    def __init__(self, path: Path, name: str):
+        import rerun as rr
+
+        self._rr = rr
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.rec = rr.RecordingStream(f"smolmem/{name}")
+        self.rec.save(str(self.path))
+
+    def log(self, step: int, images: dict[str, np.ndarray], joints: np.ndarray, gate: float | None) -> None:
+        rr = self._rr
+        self.rec.set_time("frame", sequence=step)
+        for cam, img in images.items():
+            self.rec.log(f"camera/{cam}", rr.Image(img))
+        for name, value in zip(MOTOR_NAMES, np.asarray(joints).tolist(), strict=True):
+            self.rec.log(f"state/{name}", rr.Scalars(value))
+        if gate is not None:
+            self.rec.log("memory/gate", rr.Scalars(gate))
+
+    def close(self) -> Path:
+        self.rec.flush()
+        self.rec.disconnect()
+        return self.path

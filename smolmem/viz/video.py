@@ -11,7 +11,9 @@ import numpy as np
 def write_mp4(frames: Iterable[np.ndarray], path: Path, fps: int = 30) -> Path:
     """Encode uint8 HxWx3 frames as H.264 (yuv420p); written to a temporary file, then renamed."""
     import av
+    import av.logging
 
+    av.logging.set_level(av.logging.ERROR)  # libx264 prints its statistics otherwise
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".part")

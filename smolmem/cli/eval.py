@@ -1,0 +1,78 @@
+"""`smolmem eval`: a checkpoint (local or Hub) on a twin task over N seeds, in parallel; JSON, plot, videos."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from smolmem.errors import SmolMemError
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("eval", help="evaluate a policy checkpoint on a twin task (parallel, JSON, plot, videos)",
+                       description="Runs the checkpoint on N seeded episodes of a twin task with LeRobot's own "
+                                   "rollout (one worker gives the same episodes as lerobot-eval --env.type=smolmem "
+                                   "--eval.batch_size=1 --seed=SEED) and writes eval_info.json, success.png and "
+                                   "videos with the memory gate drawn.")
+    p.add_argument("--policy", required=True, help="pretrained_model folder or Hub model id")
+    p.add_argument("--task", default="CueRecall", help="PickPlace, CueRecall, Conveyor or a full id like "
+                                                       "SO100PickPlace-v0 (default CueRecall)")
+    p.add_argument("--robot", default="so101", help="so101 or so100 when --task is a short name (default so101)")
+    p.add_argument("--episodes", type=int, default=20, help="episodes (default 20)")
+    p.add_argument("--seed", type=int, default=100_000,
+                   help="first seed; episode i uses SEED+i (default 100000, held out from recorded data)")
+    p.add_argument("--workers", type=int, default=2, help="parallel worker processes (default 2)")
+    p.add_argument("--videos", type=int, default=2, help="episodes to render as MP4 (default 2)")
+    p.add_argument("--output", type=Path, required=True, help="output folder")
+    p.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
+    p.add_argument("--image-size", type=int, default=128, help="camera resolution the policy was trained on")
+    p.add_argument("--cameras", default="top,wrist", help="comma-separated twin cameras (default top,wrist)")
+    p.add_argument("--rename-map", default="{}", help='JSON map of task keys to checkpoint keys, e.g. '
+                                                      '\'{"observation.images.top": "observation.images.front"}\'')
+    p.add_argument("--bf16", action="store_true", help="SmolMem: bf16 inference (--policy.inference_dtype=bfloat16)")
+    p.set_defaults(func=cmd_eval)
+
+
+def task_id(task: str, robot: str) -> str:
+    from smolmem.sim.tasks import TASKS
+
+    if task.endswith("-v0"):
+        return task.removeprefix("smolmem/")
+    if task not in TASKS:
+        raise SmolMemError(f"unknown task {task!r}: choose one of {sorted(TASKS)} (or a full id like SO101{task}-v0)")
+    if robot.lower() not in ("so101", "so100"):
+        raise SmolMemError(f"unknown robot {robot!r}: choose so101 or so100")
+    return f"{robot.upper()}{task}-v0"
+
+
+def cmd_eval(args) -> int:
+    from tqdm import tqdm
+
+    from smolmem.evaluate.plots import plot_success
+    from smolmem.evaluate.rollouts import EvalSpec, evaluate
+
+    try:
+        rename = json.loads(args.rename_map)
+    except json.JSONDecodeError as err:
+        raise SmolMemError(f"--rename-map is not valid JSON ({err.msg}): e.g. '{{\"a\": \"b\"}}'") from err
+    spec = EvalSpec(policy_path=args.policy, task=task_id(args.task, args.robot), episodes=args.episodes,
+                    start_seed=args.seed, workers=args.workers, videos=args.videos, output_dir=args.output,
+                    device=args.device, image_size=args.image_size, cameras=args.cameras.split(","),
+                    rename_map=rename, policy_overrides={"inference_dtype": "bfloat16"} if args.bf16 else {})
+    bar = tqdm(total=args.episodes, desc=f"eval {spec.task}", unit="ep")
+    wins = 0
+
+    def progress(item: dict) -> None:
+        nonlocal wins
+        wins += item["success"]
+        bar.update(1)
+        bar.set_postfix(success=f"{wins}/{bar.n}")
+
+    info = evaluate(spec, progress)
+    bar.close()
+    s = info["summary"]
+    plot_success([{"task": spec.task, "variant": Path(str(args.policy)).name, **s}], args.output / "success.png")
+    print(f"{spec.task}: {s['successes']}/{s['n']} = {s['pc_success']:.1f}% "
+          f"(95% CI {s['ci95'][0]:.1f}-{s['ci95'][1]:.1f}) in {info['eval_s']:.0f} s")
+    print(f"results: {args.output / 'eval_info.json'}")
+    return 0

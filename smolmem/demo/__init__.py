@@ -1,0 +1,1 @@
+"""The embedded main job (`smolmem demo`): stages, resume state and the report."""

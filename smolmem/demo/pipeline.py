@@ -1,0 +1,242 @@
+"""The main job: record SO-101 twin demonstrations, train SmolMem with and without memory, evaluate, report.
+
+Every stage writes its outputs under one folder and is marked done in `demo_state.json` only when it
+finished, so re-running the same command continues where it stopped: recording resumes its dataset,
+an interrupted training resumes from its last checkpoint, finished evaluations are kept.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from smolmem.errors import SmolMemError
+from smolmem.training.presets import preset_args
+
+logger = logging.getLogger(__name__)
+
+REPO_ID = "smolmem/demo_so101"
+STATE_FILE = "demo_state.json"
+EVAL_SEED = 100_000  # held out: demonstrations use seeds 0, 1, 2, ...
+MIN_FREE_MB = 2_000
+
+# Seconds on the reference machine (2 cores, see docs/results.md), used for the plan and time estimates.
+RECORD_S_PER_EPISODE = {"CueRecall": 2.0, "PickPlace": 3.3}
+STEP_S = {"smolmem": 1.0, "memory_off": 0.8}
+WORLD_MODEL_STEP_S = 0.35
+EVAL_S_PER_EPISODE = {"CueRecall": 2.6, "PickPlace": 5.0}
+OVERHEAD_S = 120  # process starts, model loading, video encoding
+
+BASE_ARGS = ["--policy.type=smolmem", "--policy.device=cpu", "--policy.push_to_hub=false"]
+VARIANTS = {"smolmem": ["--policy.use_memory=true"], "memory_off": ["--policy.use_memory=false"]}
+
+
+@dataclass
+class DemoPlan:
+    """How much the demo does; `plan_for` sizes it to a time budget."""
+
+    output: Path
+    tasks: tuple[str, ...] = ("CueRecall", "PickPlace")
+    episodes_per_task: int = 30
+    steps: int = 600
+    world_model_steps: int = 100
+    batch_size: int = 8
+    group_size: int = 4
+    eval_episodes: int = 40
+    eval_workers: int = 2
+    videos: int = 1
+    budget_minutes: float | None = None
+    quick: bool = False
+    variants: list[str] = field(default_factory=lambda: list(VARIANTS))
+
+    def estimate_s(self) -> dict[str, float]:
+        record = sum(RECORD_S_PER_EPISODE[t] * self.episodes_per_task for t in self.tasks)
+        train = {v: STEP_S[v] * self.steps for v in self.variants}
+        evals = sum(EVAL_S_PER_EPISODE[t] * self.eval_episodes for t in self.tasks) * len(self.variants)
+        return {"record": record, "world_model": WORLD_MODEL_STEP_S * self.world_model_steps,
+                **{f"train {v}": s for v, s in train.items()}, "evaluate": evals / max(1, self.eval_workers),
+                "overhead": OVERHEAD_S}
+
+
+def plan_for(output: Path, budget_minutes: float | None = None, quick: bool = False) -> DemoPlan:
+    """The default plan (~25 min here), a few-minute smoke run (`quick`), or one scaled to a budget."""
+    if quick:
+        return DemoPlan(output=output, episodes_per_task=2, steps=8, world_model_steps=4, batch_size=2,
+                        eval_episodes=2, eval_workers=2, quick=True)
+    plan = DemoPlan(output=output)
+    if budget_minutes is None:
+        return plan
+    if budget_minutes < 5:
+        raise SmolMemError(f"--budget-minutes {budget_minutes:g} is too short for a real run: use at least 5, "
+                           "or --quick for a smoke test")
+    scale = budget_minutes / 25
+    plan.budget_minutes = budget_minutes
+    plan.episodes_per_task = max(10, min(100, round(30 * scale ** 0.5)))
+    plan.eval_episodes = max(10, min(100, round(40 * scale ** 0.5)))
+    fixed = sum(v for k, v in plan.estimate_s().items() if not k.startswith("train"))
+    per_step = sum(STEP_S[v] for v in plan.variants)
+    plan.steps = max(50, int((budget_minutes * 60 - fixed) / per_step))
+    return plan
+
+
+class Demo:
+    """Runs the stages of a plan in order, skipping the ones `demo_state.json` marks done."""
+
+    def __init__(self, plan: DemoPlan, say: Callable[[str], None] = print):
+        self.plan = plan
+        self.out = Path(plan.output)
+        self.say = say
+        self.state_path = self.out / STATE_FILE
+        self.state = json.loads(self.state_path.read_text()) if self.state_path.is_file() else {}
+        if self.state.get("plan") and self.state["plan"] != self._plan_dict():
+            raise SmolMemError(f"{self.out} holds a demo with other settings ({self.state_path}): re-run with the "
+                               "same options to resume it, or choose another --output")
+
+    def _plan_dict(self) -> dict:
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self.plan).items() if k != "output"}
+
+    def _mark(self, stage: str, info: dict) -> None:
+        self.state["plan"] = self._plan_dict()
+        self.state.setdefault("stages", {})[stage] = {**info, "finished": time.strftime("%Y-%m-%d %H:%M:%S")}
+        tmp = self.state_path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(self.state, indent=2))
+        tmp.replace(self.state_path)
+
+    def done(self, stage: str) -> bool:
+        return stage in self.state.get("stages", {})
+
+    # ------------------------------------------------------------------ checks before any work
+    def preflight(self) -> None:
+        try:
+            self.out.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryFile(dir=self.out):
+                pass
+        except OSError as err:
+            raise SmolMemError(f"cannot write to {self.out} ({err.strerror}): choose an --output folder you can "
+                               "write to") from err
+        free_mb = shutil.disk_usage(self.out).free / 2**20
+        if free_mb < MIN_FREE_MB:
+            raise SmolMemError(f"only {free_mb:.0f} MB free at {self.out}; the demo needs about {MIN_FREE_MB} MB: "
+                               "free some space or choose another --output")
+        self.state.setdefault("plan", self._plan_dict())
+
+    # ------------------------------------------------------------------ stages
+    def record(self) -> None:
+        from tqdm import tqdm
+
+        from smolmem.sim.record import RecordConfig, record_dataset
+
+        if self.done("record"):
+            return
+        root = self.out / "dataset"
+        total = self.plan.episodes_per_task * len(self.plan.tasks)
+        bar = tqdm(total=total, desc="1/4 recording " + "+".join(self.plan.tasks), unit="ep")
+        cfg = RecordConfig(repo_id=REPO_ID, root=root, task=",".join(self.plan.tasks), episodes=total,
+                           resume=(root / "meta" / "info.json").is_file())
+        try:
+            ds = record_dataset(cfg, progress=lambda done, _t, _k: bar.update(done - bar.n))
+        finally:
+            bar.close()
+        self._mark("record", {"root": str(root), "episodes": ds.meta.total_episodes, "frames": ds.meta.total_frames,
+                              "seconds": bar.format_dict["elapsed"]})
+
+    def _train_args(self, steps: int) -> list[str]:
+        return [f"--dataset.repo_id={REPO_ID}", f"--dataset.root={self.out / 'dataset'}", *BASE_ARGS,
+                *preset_args("nano-cpu"),
+                f"--steps={steps}", f"--save_freq={steps if self.plan.quick else max(1, steps // 4)}",
+                f"--log_freq={max(1, min(25, steps // 8))}",
+                f"--policy.scheduler_warmup_steps={max(1, steps // 30)}", f"--policy.scheduler_decay_steps={steps}"]
+
+    def train_world_model(self) -> Path:
+        from smolmem.training.lerobot_runs import run_lerobot_train
+
+        run = self.out / "train" / "world_model"
+        if not self.done("world_model"):
+            steps = self.plan.world_model_steps
+            start = time.perf_counter()
+            self.say(f"2/4 world model: {steps} steps (about {self.plan.estimate_s()['world_model'] / 60:.0f} min)")
+            run_lerobot_train([*self._train_args(steps), "--policy.training_stage=world_model",
+                               f"--batch_size={self.plan.batch_size}"], run, log=run.parent / "world_model.log",
+                              progress=self._bar("2/4 world model", steps))
+            self._close_bar()
+            self._mark("world_model", {"seconds": time.perf_counter() - start, "steps": steps})
+        return run / "checkpoints" / "last" / "pretrained_model"
+
+    def train(self, variant: str, world_model: Path) -> None:
+        from smolmem.training.lerobot_runs import run_lerobot_train
+
+        stage = f"train_{variant}"
+        if self.done(stage):
+            return
+        p = self.plan
+        # memory off sees one frame per sample: a batch of batch x group frames keeps the frames per step equal
+        batch = p.batch_size if variant != "memory_off" else p.batch_size * p.group_size
+        run = self.out / "train" / variant
+        start = time.perf_counter()
+        run_lerobot_train([*self._train_args(p.steps), *VARIANTS[variant], f"--batch_size={batch}",
+                           f"--policy.world_model_path={world_model}"], run, log=run.parent / f"{variant}.log",
+                          progress=self._bar(f"3/4 training {variant}", p.steps))
+        self._close_bar()
+        self._mark(stage, {"seconds": time.perf_counter() - start, "steps": p.steps, "batch_size": batch,
+                           "checkpoint": str(run / "checkpoints" / "last" / "pretrained_model")})
+
+    def evaluate(self, variant: str, task: str) -> None:
+        from tqdm import tqdm
+
+        from smolmem.evaluate.rollouts import EvalSpec, evaluate
+
+        stage = f"eval_{variant}_{task}"
+        if self.done(stage):
+            return
+        p = self.plan
+        spec = EvalSpec(policy_path=str(self.out / "train" / variant / "checkpoints" / "last" / "pretrained_model"),
+                        task=f"SO101{task}-v0", episodes=p.eval_episodes, start_seed=EVAL_SEED, workers=p.eval_workers,
+                        videos=p.videos, rerun=variant == "smolmem", label=variant,
+                        output_dir=self.out / "eval" / variant / task)
+        bar = tqdm(total=p.eval_episodes, desc=f"4/4 evaluating {variant} on {task}", unit="ep")
+        info = evaluate(spec, lambda item: bar.update(1))
+        bar.close()
+        self._mark(stage, {"seconds": info["eval_s"], **info["summary"]})
+
+    # ------------------------------------------------------------------ progress bars for subprocess training
+    def _bar(self, desc: str, total: int):
+        from tqdm import tqdm
+
+        self._active = tqdm(total=total, desc=desc, unit="step")
+
+        def progress(step: int, loss: float) -> None:
+            self._active.update(max(0, step - self._active.n))
+            self._active.set_postfix(loss=f"{loss:.3f}")
+
+        return progress
+
+    def _close_bar(self) -> None:
+        bar = getattr(self, "_active", None)
+        if bar is not None:
+            bar.update(bar.total - bar.n)
+            bar.close()
+
+    # ------------------------------------------------------------------ all of it
+    def run(self) -> Path:
+        from smolmem.demo.report import write_report
+
+        self.preflight()
+        est = self.plan.estimate_s()
+        self.say(f"smolmem demo -> {self.out}  (estimated {sum(est.values()) / 60:.0f} min on a 2-core CPU: "
+                 + ", ".join(f"{k} {v / 60:.1f}" for k, v in est.items()) + " min)")
+        self.record()
+        world_model = self.train_world_model()
+        for variant in self.plan.variants:
+            self.train(variant, world_model)
+        for variant in self.plan.variants:
+            for task in self.plan.tasks:
+                self.evaluate(variant, task)
+        report = write_report(self.out, self.state, self.plan)
+        self.say(f"report: {report}")
+        return report

@@ -1,0 +1,128 @@
+"""The demo's report folder: results.json, report.md (success with 95% CIs, goals), plots, rollout video."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+from pathlib import Path
+
+from smolmem.evaluate.plots import plot_losses, plot_success
+from smolmem.training.lerobot_runs import read_loss_curve
+
+CUE_SPOTS = 3  # CueRecall's default K: chance is 1/K
+
+
+def hardware() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{cpu}, {os.cpu_count()} cores, no GPU used"
+
+
+def collect_results(out: Path, state: dict) -> dict:
+    stages = state.get("stages", {})
+    rows = []
+    for name, info in stages.items():
+        if not name.startswith("eval_"):
+            continue
+        _, rest = name.split("_", 1)
+        variant, task = rest.rsplit("_", 1)
+        rows.append({"task": task, "variant": variant, "n": info["n"], "successes": info["successes"],
+                     "pc_success": info["pc_success"], "ci95": info["ci95"], "mean_gate": info.get("mean_gate"),
+                     "eval_s": info["seconds"]})
+    training = {k.removeprefix("train_"): v for k, v in stages.items() if k.startswith("train_") or k == "world_model"}
+    for variant, info in training.items():
+        curve = read_loss_curve(out / "train" / f"{variant}.log")
+        info["final_loss"] = curve[-1][1] if curve else None
+    return {"rows": rows, "training": training, "record": stages.get("record", {}), "hardware": hardware(),
+            "chance": {"CueRecall": 1 / CUE_SPOTS}}
+
+
+def goals(results: dict) -> list[dict]:
+    """The issue's targets for the default run, checked against what was measured."""
+    def pc(task: str, variant: str) -> float | None:
+        row = next((r for r in results["rows"] if r["task"] == task and r["variant"] == variant), None)
+        return None if row is None else row["pc_success"]
+
+    chance = 100 * results["chance"]["CueRecall"]
+    checks = [("CueRecall, memory on", pc("CueRecall", "smolmem"), ">= 80%", lambda v: v >= 80),
+              ("CueRecall, memory off", pc("CueRecall", "memory_off"), f"<= {chance + 15:.0f}% (chance + 15)",
+               lambda v: v <= chance + 15),
+              ("PickPlace, memory on", pc("PickPlace", "smolmem"), ">= 70%", lambda v: v >= 70)]
+    return [{"what": w, "measured": v, "goal": g, "met": None if v is None else bool(ok(v))} for w, v, g, ok in checks]
+
+
+def concat_videos(paths: list[Path], out: Path) -> Path | None:
+    import av
+
+    from smolmem.viz.video import write_mp4
+
+    def frames():
+        for path in paths:
+            with av.open(str(path)) as container:
+                for frame in container.decode(video=0):
+                    yield frame.to_ndarray(format="rgb24")
+
+    return write_mp4(frames(), out) if paths else None
+
+
+def write_report(out: Path, state: dict, plan) -> Path:
+    out = Path(out)
+    results = collect_results(out, state)
+    results["goals"] = goals(results)
+    results["plan"] = state.get("plan", {})
+    plots = out / "plots"
+    plot_success(results["rows"], plots / "success.png", chance=results["chance"])
+    curves = {v: read_loss_curve(out / "train" / f"{v}.log") for v in results["training"]}
+    plot_losses({v: c for v, c in curves.items() if c}, plots / "loss.png")
+    videos = sorted((out / "eval").glob("*/*/videos/*.mp4"))
+    rollout = concat_videos(videos, out / "rollouts.mp4")
+    rrds = sorted((out / "eval").glob("*/*/rerun/*.rrd"))
+    tmp = out / "results.json.tmp"
+    tmp.write_text(json.dumps(results, indent=2))
+    tmp.replace(out / "results.json")
+
+    lines = ["# smolmem demo report", "",
+             f"Hardware: {results['hardware']}. Plan: {plan.episodes_per_task} demonstrations per task, "
+             f"{plan.steps} training steps per variant (batch {plan.batch_size}, memory groups of {plan.group_size}), "
+             f"{plan.eval_episodes} evaluation episodes per task on held-out seeds"
+             + (" — **quick smoke run, numbers mean nothing**" if plan.quick else "") + ".", "",
+             "## Success on held-out seeds", "",
+             "| task | variant | success | % | 95% CI | mean memory gate |", "|---|---|---|---|---|---|"]
+    for r in results["rows"]:
+        gate = "" if r["mean_gate"] is None else f"{r['mean_gate']:.2f}"
+        lines.append(f"| {r['task']} | {r['variant']} | {r['successes']}/{r['n']} | {r['pc_success']:.1f} | "
+                     f"{r['ci95'][0]:.1f}–{r['ci95'][1]:.1f} | {gate} |")
+    lines += ["", f"Chance on CueRecall (K = {CUE_SPOTS}) is {100 / CUE_SPOTS:.1f}%.", "", "## Goals", "",
+              "| what | measured | goal | met |", "|---|---|---|---|"]
+    for g in results["goals"]:
+        measured = "—" if g["measured"] is None else f"{g['measured']:.1f}%"
+        met = "—" if g["met"] is None else ("yes" if g["met"] else "no")
+        lines.append(f"| {g['what']} | {measured} | {g['goal']} | {met} |")
+    lines += ["", "## Training", "", "| run | steps | batch | minutes | final loss |", "|---|---|---|---|---|"]
+    for name, info in results["training"].items():
+        loss = "—" if info.get("final_loss") is None else f"{info['final_loss']:.3f}"
+        lines.append(f"| {name} | {info.get('steps')} | {info.get('batch_size', plan.batch_size)} | "
+                     f"{info['seconds'] / 60:.1f} | {loss} |")
+    rec = results["record"]
+    lines += ["", "## Files", "",
+              f"- dataset (LeRobotDataset v3): `{out / 'dataset'}` — {rec.get('episodes')} episodes, "
+              f"{rec.get('frames')} frames",
+              *[f"- checkpoint `{v}`: `{info['checkpoint']}` (load with `SmolMemPolicy.from_pretrained`)"
+                for v, info in results["training"].items() if "checkpoint" in info],
+              "- plots: `plots/success.png`, `plots/loss.png`",
+              f"- rollouts with the memory gate drawn: `{rollout.name if rollout else 'none'}`",
+              *[f"- Rerun recording: `{p.relative_to(out)}` (open with `rerun {p.relative_to(out)}`)" for p in rrds],
+              "- numbers: `results.json` (this table is generated from it)", "",
+              "![success](plots/success.png) ![loss](plots/loss.png)", ""]
+    report = out / "report.md"
+    tmp = out / "report.md.tmp"
+    tmp.write_text("\n".join(lines))
+    tmp.replace(report)
+    return report

@@ -1,0 +1,1 @@
+"""Evaluation of checkpoints on the twins: parallel rollouts, confidence intervals, plots, results tables."""

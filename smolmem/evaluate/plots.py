@@ -1,0 +1,69 @@
+"""PNG plots of results: success per task and variant (with 95% CIs), training loss curves."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")  # headless
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".part.png")
+    fig.savefig(tmp, dpi=120, bbox_inches="tight")
+    tmp.replace(path)
+    return path
+
+
+def plot_success(rows: list[dict], path: Path, chance: dict[str, float] | None = None) -> Path:
+    """rows: {"task", "variant", "pc_success", "ci95": [lo, hi], "n"}; grouped bars per task."""
+    plt = _pyplot()
+    tasks = list(dict.fromkeys(r["task"] for r in rows))
+    variants = list(dict.fromkeys(r["variant"] for r in rows))
+    width = 0.8 / max(1, len(variants))
+    fig, ax = plt.subplots(figsize=(1.8 + 1.6 * len(tasks) * max(1, len(variants)) / 2, 3.6))
+    for j, variant in enumerate(variants):
+        xs, ys, errs = [], [], [[], []]
+        for i, task in enumerate(tasks):
+            row = next((r for r in rows if r["task"] == task and r["variant"] == variant), None)
+            if row is None:
+                continue
+            xs.append(i + (j - (len(variants) - 1) / 2) * width)
+            ys.append(row["pc_success"])
+            errs[0].append(row["pc_success"] - row["ci95"][0])
+            errs[1].append(row["ci95"][1] - row["pc_success"])
+        ax.bar(xs, ys, width, yerr=np.array(errs), capsize=3, label=variant)
+    for i, task in enumerate(tasks):
+        if chance and task in chance:
+            ax.hlines(100 * chance[task], i - 0.45, i + 0.45, colors="k", linestyles="dotted")
+    ax.set_xticks(range(len(tasks)), tasks)
+    ax.set_ylabel("success (%)")
+    ax.set_ylim(0, 105)
+    ax.legend(fontsize=8, loc="upper right")
+    ax.set_title("success on held-out seeds (95% CI; dotted: chance)", fontsize=9)
+    return _save(fig, path)
+
+
+def plot_losses(curves: dict[str, list[tuple[int, float]]], path: Path) -> Path:
+    """curves: variant -> [(step, loss), ...]."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    for name, points in curves.items():
+        if points:
+            steps, losses = zip(*points, strict=True)
+            ax.plot(steps, losses, label=name)
+    ax.set_xlabel("step")
+    ax.set_ylabel("training loss")
+    ax.set_yscale("log")
+    ax.legend(fontsize=8)
+    return _save(fig, path)

@@ -1,0 +1,1 @@
+"""Training runs: SmolMem through lerobot-train (subprocess, logs, progress, resume)."""

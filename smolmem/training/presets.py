@@ -1,0 +1,32 @@
+"""Named lerobot-train argument sets for SmolMem (`smolmem train --preset NAME`), shared by the demo and recipes."""
+
+from __future__ import annotations
+
+from smolmem.errors import SmolMemError
+
+PRESETS: dict[str, list[str]] = {
+    # The CPU recipe the demo trains, measured on a 2-core machine (docs/results.md): nano at 128 px (the
+    # stride-16 8x8 grid), 2 language-model layers, frozen connector with cached prefixes, bf16 autocast,
+    # groups of 4 frames 25 apart (75 frames span CueRecall's cue-to-release gap), a 50-action chunk every
+    # 25 steps with a memory write at each (matching the training groups).
+    "nano-cpu": [
+        "--policy.backbone=nano", "--policy.image_size=128", "--policy.vlm_layers=2",
+        "--policy.memory_group_size=4", "--policy.memory_group_stride=25", "--policy.n_action_steps=25",
+        "--policy.observe_every=25", "--policy.cache_vision_features=true", "--policy.freeze_connector=true",
+        "--policy.use_amp=true", "--policy.inference_dtype=bfloat16", "--policy.optimizer_lr=4e-4",
+        "--policy.scheduler_decay_lr=4e-5", "--num_workers=1",
+    ],
+    # The full-size backbone on one consumer GPU: SmolVLM2-500M frozen, 16 of 32 layers, 512 px, bf16 autocast.
+    "smolvlm2-gpu": [
+        "--policy.backbone=smolvlm2", "--policy.image_size=512", "--policy.use_amp=true", "--batch_size=8",
+        "--num_workers=4",
+    ],
+}
+
+
+def preset_args(name: str | None) -> list[str]:
+    if name is None:
+        return []
+    if name not in PRESETS:
+        raise SmolMemError(f"unknown preset {name!r}: choose one of {', '.join(PRESETS)}")
+    return list(PRESETS[name])

@@ -1,0 +1,112 @@
+"""`smolmem eval`: confidence intervals, log parsing, feature checks, and agreement with lerobot-eval."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from smolmem.errors import SmolMemError
+from smolmem.evaluate.stats import success_summary, wilson_interval
+from smolmem.training.lerobot_runs import parse_loss_line
+
+BIN = Path(sys.executable).parent
+
+
+@pytest.mark.parametrize(("k", "n", "lo", "hi"), [(0, 10, 0.0, 0.2775), (5, 10, 0.2366, 0.7634),
+                                                  (10, 10, 0.7225, 1.0), (16, 20, 0.5840, 0.9193)])
+def test_wilson_interval_matches_known_values(k, n, lo, hi):
+    got = wilson_interval(k, n)
+    assert got == pytest.approx((lo, hi), abs=1e-4)
+
+
+def test_wilson_interval_rejects_impossible_counts():
+    with pytest.raises(ValueError):
+        wilson_interval(3, 2)
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+    s = success_summary([True, False, True, True])
+    assert s["n"] == 4 and s["successes"] == 3 and s["pc_success"] == 75.0 and s["ci95"][0] < 75 < s["ci95"][1]
+
+
+def test_parse_lerobot_train_metric_lines():
+    line = "INFO 2026-12-13 10:41:11 ot_train.py:641 step:1K smpl:8K ep:2 epch:0.04 loss:1.630 grdn:11.341 lr:2.5e-04"
+    assert parse_loss_line(line) == (1000, 1.63)
+    assert parse_loss_line("step:25 smpl:200 ep:2 epch:0.04 loss:0.878 grdn:5.6") == (25, 0.878)
+    assert parse_loss_line("Training:  5%| 26/500 [00:43<10:02,  1.27s/step]") is None
+
+
+def test_feature_mismatch_names_the_keys_and_the_rename(tmp_path):
+    from lerobot.configs import FeatureType, PolicyFeature
+
+    from smolmem.evaluate.rollouts import EvalSpec, check_features, env_config
+    from smolmem.policy.configuration_smolmem import SmolMemConfig
+
+    cfg = SmolMemConfig(backbone="tiny", device="cpu", push_to_hub=False)
+    cfg.input_features = {"observation.images.front": PolicyFeature(FeatureType.VISUAL, (3, 64, 64)),
+                          "observation.state": PolicyFeature(FeatureType.STATE, (6,))}
+    cfg.output_features = {"action": PolicyFeature(FeatureType.ACTION, (6,))}
+    env = env_config(EvalSpec(policy_path="x", cameras=["top"]))
+    with pytest.raises(SmolMemError) as err:
+        check_features(cfg, env, {})
+    msg = str(err.value)
+    assert "observation.images.front" in msg and "observation.images.top" in msg and "--rename-map" in msg
+    check_features(cfg, env, {"observation.images.top": "observation.images.front"})  # renamed: accepted
+
+
+def test_eval_of_a_missing_checkpoint_is_one_line(tmp_path):
+    proc = subprocess.run([str(BIN / "smolmem"), "eval", "--policy", str(tmp_path / "nope"), "--episodes", "1",
+                           "--output", str(tmp_path / "o")], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2
+    assert "cannot read a LeRobot policy checkpoint" in proc.stderr and "Traceback" not in proc.stderr
+
+
+@pytest.fixture(scope="module")
+def tiny_smolmem(cue_dataset, tmp_path_factory):
+    """A tiny SmolMem trained for two steps by lerobot-train (stochastic: flow-matching noise)."""
+    out = tmp_path_factory.mktemp("tiny") / "run"
+    proc = subprocess.run([str(BIN / "lerobot-train"), "--policy.type=smolmem", "--policy.backbone=tiny",
+                           "--policy.chunk_size=10", "--policy.n_action_steps=10", "--policy.memory_group_size=2",
+                           "--policy.use_world_model=false", "--policy.push_to_hub=false", "--policy.device=cpu",
+                           f"--dataset.repo_id={cue_dataset.repo_id}", f"--dataset.root={cue_dataset.root}",
+                           "--steps=2", "--batch_size=2", "--num_workers=0", f"--output_dir={out}", "--save_freq=2"],
+                          capture_output=True, text=True, timeout=600, cwd=out.parent)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out / "checkpoints" / "last" / "pretrained_model"
+
+
+@pytest.mark.slow
+def test_smolmem_eval_agrees_with_lerobot_eval(tiny_smolmem, tmp_path):
+    """Same seeds, one worker: the same episodes as lerobot-eval (same success, same final arm pose)."""
+    n, seed = 2, 7
+    ours = tmp_path / "ours"
+    proc = subprocess.run([str(BIN / "smolmem"), "eval", "--policy", str(tiny_smolmem), "--task", "PickPlace",
+                           "--episodes", str(n), "--seed", str(seed), "--workers", "1", "--videos", "1",
+                           "--image-size", "64", "--output", str(ours)], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    theirs = tmp_path / "theirs"
+    proc = subprocess.run([str(BIN / "lerobot-eval"), f"--policy.path={tiny_smolmem}", "--env.type=smolmem",
+                           "--env.task=SO101PickPlace-v0", "--env.image_size=64", f"--eval.n_episodes={n}",
+                           "--eval.batch_size=1", f"--seed={seed}", "--policy.device=cpu", f"--output_dir={theirs}"],
+                          capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    mine = json.loads((ours / "eval_info.json").read_text())
+    ref = json.loads((theirs / "eval_info.json").read_text())
+    assert [e["seed"] for e in mine["per_episode"]] == list(range(seed, seed + n))
+    ref_eps = [e for group in ref.values() if isinstance(group, dict) for e in group.get("per_episode", [])]
+    if ref_eps:
+        assert [bool(e["success"]) for e in ref_eps] == [e["success"] for e in mine["per_episode"]]
+    # the trajectory itself: the last frame of lerobot-eval's video is where our episode ended too
+    import av
+    import numpy as np
+
+    def last_frame(path):
+        with av.open(str(path)) as c:
+            return [f.to_ndarray(format="rgb24") for f in c.decode(video=0)][-1].astype(float)
+
+    their_videos = sorted((theirs / "videos").rglob("eval_episode_*.mp4"))
+    ours_last = last_frame(ours / "videos" / f"episode_seed{seed}.mp4")[:128:2, :128:2]  # top tile, upscaled x2
+    same = np.abs(ours_last - last_frame(their_videos[0])).mean()
+    other = np.abs(ours_last - last_frame(their_videos[1])).mean()
+    assert same < 4 and same < other / 2, (same, other)
+    assert (ours / "success.png").is_file()
