@@ -330,3 +330,32 @@ def test_reduction_none_gives_one_loss_per_sample():
     mean, _ = policy.forward(batch)
     assert per_sample.shape == (2,)
     torch.testing.assert_close(per_sample.mean(), mean)
+
+
+def test_frozen_connector_caches_whole_prefixes_and_keeps_the_loss(monkeypatch):
+    policy = make_policy(cache_vision_features=True, freeze_connector=True, use_world_model=False)
+    assert not any(p.requires_grad for p in policy.model.backbone.connector.parameters())
+    assert not any(p.requires_grad for p in policy.model.state_proj.parameters())
+    batch = train_batch(policy)
+    batch["index"] = torch.tensor([110, 220])
+    calls = []
+    original = policy.model.backbone.lm.forward
+    monkeypatch.setattr(policy.model.backbone.lm, "forward", lambda *a, **k: calls.append(1) or original(*a, **k))
+    torch.manual_seed(1)
+    first, _ = policy.forward(batch)
+    assert len(calls) == 1 and len(policy._prefix_cache) == 6  # 2 samples x 3 frames, one LM pass
+    torch.manual_seed(1)
+    second, _ = policy.forward(batch)
+    assert len(calls) == 1  # the language model did not run again
+    torch.testing.assert_close(first, second, atol=2e-2, rtol=0)  # bf16 storage
+    second.backward()
+    assert policy.model.expert.action_in.weight.grad is not None
+    uncached = make_policy(freeze_connector=True, use_world_model=False)
+    uncached.load_state_dict(policy.state_dict())
+    torch.manual_seed(1)
+    torch.testing.assert_close(uncached.forward(batch)[0], first, atol=2e-2, rtol=0)
+    # a different instruction length in the batch: cached prefixes of other lengths are padded and masked
+    other = {**batch, **lang(2, "touch it\n")}
+    other["index"] = torch.tensor([110, 600])  # one cached (longer prefix), one new
+    loss, _ = policy.forward(other)
+    assert torch.isfinite(loss)

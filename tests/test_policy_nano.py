@@ -64,3 +64,15 @@ def test_nano_processor_step_tokenizes_and_truncates_with_a_warning(caplog):
         out = step._tokenize_text(["pick up the red cube and put it in the blue bowl on the left", "touch the spot"])
     assert out["input_ids"].shape == (2, 8) and "truncated" in caplog.text
     assert out["attention_mask"][1].sum() < 8  # the short one is padded, not truncated
+
+
+def test_nano_cpu_mode_gives_64_tokens_from_the_stride16_grid():
+    from smolmem.policy.backbone import NanoBackbone
+
+    bb = NanoBackbone(vlm_layers=2, image_size=128)
+    assert bb.num_layers == 2 and bb.feature_dim == 112
+    with torch.no_grad():
+        feats = bb.vision_features(torch.rand(2, 3, 128, 128))
+    assert feats.shape == (2, 64, 112) and torch.isfinite(feats).all()
+    with pytest.raises(ValueError, match="128"):
+        NanoBackbone(vlm_layers=2, image_size=200)

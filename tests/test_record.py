@@ -142,8 +142,15 @@ def test_push_without_hub_access_is_a_clear_error_and_keeps_the_dataset(cue_data
     assert LeRobotDataset(cue_dataset.repo_id, root=cue_dataset.root).meta.total_episodes == 2
 
 
-def test_demo_main_job(tmp_path, capsys):
-    out = tmp_path / "demo"
-    assert cli(["demo", "--episodes", "1", "--output", str(out)]) == 0
-    assert (out / "episode_0.mp4").stat().st_size > 1000
-    assert LeRobotDataset("smolmem/demo_so101", root=out / "dataset").meta.total_episodes == 1
+def test_multi_task_dataset_takes_turns_and_resumes(tmp_path):
+    from smolmem.sim.record import RecordConfig, record_dataset
+
+    root = tmp_path / "multi"
+    cfg = RecordConfig(repo_id="local/multi", root=root, task="CueRecall,PickPlace", episodes=2, image_size=64,
+                       cameras=("top",))
+    ds = record_dataset(cfg)
+    tasks = [ds[ds.meta.episodes[i]["dataset_from_index"]]["task"] for i in range(2)]
+    assert "spot" in tasks[0] and ("cube" in tasks[1] or "block" in tasks[1])  # CueRecall, then PickPlace
+    cfg.episodes, cfg.resume = 3, True
+    ds = record_dataset(cfg)
+    assert ds.meta.total_episodes == 3 and "spot" in ds[ds.meta.episodes[2]["dataset_from_index"]]["task"]

@@ -17,6 +17,8 @@ def add_parser(sub) -> None:
     p.add_argument("--quick", action="store_true", help="a few-minute smoke run (tiny data and training)")
     p.add_argument("--budget-minutes", type=float, default=None,
                    help="scale data, training and evaluation to about this many minutes (default plan: ~25)")
+    p.add_argument("--world-model", action="store_true",
+                   help="also train the world model and use its imagination (~60%% slower policy steps on a CPU)")
     p.set_defaults(func=cmd_demo)
 
 
@@ -24,6 +26,6 @@ def cmd_demo(args) -> int:
     from smolmem.demo.pipeline import Demo, plan_for
 
     out = args.output or Path("outputs/demo") / dt.date.today().isoformat()
-    plan = plan_for(out, budget_minutes=args.budget_minutes, quick=args.quick)
+    plan = plan_for(out, budget_minutes=args.budget_minutes, quick=args.quick, world_model=args.world_model)
     Demo(plan).run()
     return 0

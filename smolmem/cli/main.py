@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 
-from smolmem.cli import demo, info, sim, train
+from smolmem.cli import demo, info, results, sim, train
 from smolmem.cli import eval as eval_cli
 from smolmem.errors import SmolMemError
 
@@ -22,21 +23,40 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_parser(sub)
     train.add_parser(sub)
     eval_cli.add_parser(sub)
+    results.add_parser(sub)
     info.add_parser(sub)
     return parser
+
+
+def _quiet_libraries() -> None:
+    """FFmpeg and SVT-AV1 print encoder statistics for every video and `datasets` a bar per episode write;
+    keep errors and smolmem's own progress bars."""
+    os.environ.setdefault("SVT_LOG", "1")
+    try:
+        import av.logging
+
+        import datasets
+
+        av.logging.set_level(av.logging.ERROR)
+        datasets.disable_progress_bars()
+    except ImportError:
+        pass
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(message)s")
+    if not args.verbose:
+        _quiet_libraries()
     try:
         return int(args.func(args) or 0)
     except SmolMemError as err:
         print(f"smolmem: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("smolmem: interrupted; finished episodes are kept (re-run with --resume to continue)", file=sys.stderr)
+        print("smolmem: interrupted; finished work is kept: re-run the same command to continue "
+              "(smolmem sim record: add --resume)", file=sys.stderr)
         return 130
 
 

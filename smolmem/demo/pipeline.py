@@ -28,8 +28,9 @@ MIN_FREE_MB = 2_000
 
 # Seconds on the reference machine (2 cores, see docs/results.md), used for the plan and time estimates.
 RECORD_S_PER_EPISODE = {"CueRecall": 2.0, "PickPlace": 3.3}
-STEP_S = {"smolmem": 1.0, "memory_off": 0.8}
-WORLD_MODEL_STEP_S = 0.35
+STEP_S = {"smolmem": 1.05, "memory_off": 0.55}
+WORLD_MODEL_STEP_S = 0.45
+WORLD_MODEL_SLOWDOWN = 1.6
 EVAL_S_PER_EPISODE = {"CueRecall": 2.6, "PickPlace": 5.0}
 OVERHEAD_S = 120  # process starts, model loading, video encoding
 
@@ -45,10 +46,13 @@ class DemoPlan:
     tasks: tuple[str, ...] = ("CueRecall", "PickPlace")
     episodes_per_task: int = 30
     steps: int = 600
+    # The world model's imagination costs ~60% more per policy step on a 2-core CPU (it and the perceptual
+    # memory each run on 128 tokens), which does not fit the default 25 minutes: on with --world-model.
+    world_model: bool = False
     world_model_steps: int = 100
     batch_size: int = 8
     group_size: int = 4
-    eval_episodes: int = 40
+    eval_episodes: int = 30
     eval_workers: int = 2
     videos: int = 1
     budget_minutes: float | None = None
@@ -59,17 +63,20 @@ class DemoPlan:
         record = sum(RECORD_S_PER_EPISODE[t] * self.episodes_per_task for t in self.tasks)
         train = {v: STEP_S[v] * self.steps for v in self.variants}
         evals = sum(EVAL_S_PER_EPISODE[t] * self.eval_episodes for t in self.tasks) * len(self.variants)
-        return {"record": record, "world_model": WORLD_MODEL_STEP_S * self.world_model_steps,
-                **{f"train {v}": s for v, s in train.items()}, "evaluate": evals / max(1, self.eval_workers),
+        wm = WORLD_MODEL_STEP_S * self.world_model_steps if self.world_model else 0.0
+        factor = WORLD_MODEL_SLOWDOWN if self.world_model else 1.0
+        return {"record": record, "world_model": wm, **{f"train {v}": s * factor for v, s in train.items()},
+                "evaluate": evals / max(1, self.eval_workers),
                 "overhead": OVERHEAD_S}
 
 
-def plan_for(output: Path, budget_minutes: float | None = None, quick: bool = False) -> DemoPlan:
+def plan_for(output: Path, budget_minutes: float | None = None, quick: bool = False,
+             world_model: bool = False) -> DemoPlan:
     """The default plan (~25 min here), a few-minute smoke run (`quick`), or one scaled to a budget."""
     if quick:
-        return DemoPlan(output=output, episodes_per_task=2, steps=8, world_model_steps=4, batch_size=2,
-                        eval_episodes=2, eval_workers=2, quick=True)
-    plan = DemoPlan(output=output)
+        return DemoPlan(output=output, episodes_per_task=2, steps=8, world_model=world_model, world_model_steps=4,
+                        batch_size=2, eval_episodes=2, eval_workers=2, quick=True)
+    plan = DemoPlan(output=output, world_model=world_model)
     if budget_minutes is None:
         return plan
     if budget_minutes < 5:
@@ -78,9 +85,9 @@ def plan_for(output: Path, budget_minutes: float | None = None, quick: bool = Fa
     scale = budget_minutes / 25
     plan.budget_minutes = budget_minutes
     plan.episodes_per_task = max(10, min(100, round(30 * scale ** 0.5)))
-    plan.eval_episodes = max(10, min(100, round(40 * scale ** 0.5)))
+    plan.eval_episodes = max(10, min(100, round(30 * scale ** 0.5)))
     fixed = sum(v for k, v in plan.estimate_s().items() if not k.startswith("train"))
-    per_step = sum(STEP_S[v] for v in plan.variants)
+    per_step = sum(STEP_S[v] for v in plan.variants) * (WORLD_MODEL_SLOWDOWN if world_model else 1.0)
     plan.steps = max(50, int((budget_minutes * 60 - fixed) / per_step))
     return plan
 
@@ -168,7 +175,7 @@ class Demo:
             self._mark("world_model", {"seconds": time.perf_counter() - start, "steps": steps})
         return run / "checkpoints" / "last" / "pretrained_model"
 
-    def train(self, variant: str, world_model: Path) -> None:
+    def train(self, variant: str, world_model: Path | None) -> None:
         from smolmem.training.lerobot_runs import run_lerobot_train
 
         stage = f"train_{variant}"
@@ -179,8 +186,9 @@ class Demo:
         batch = p.batch_size if variant != "memory_off" else p.batch_size * p.group_size
         run = self.out / "train" / variant
         start = time.perf_counter()
-        run_lerobot_train([*self._train_args(p.steps), *VARIANTS[variant], f"--batch_size={batch}",
-                           f"--policy.world_model_path={world_model}"], run, log=run.parent / f"{variant}.log",
+        wm = f"--policy.world_model_path={world_model}" if world_model else "--policy.use_world_model=false"
+        run_lerobot_train([*self._train_args(p.steps), *VARIANTS[variant], f"--batch_size={batch}", wm], run,
+                          log=run.parent / f"{variant}.log",
                           progress=self._bar(f"3/4 training {variant}", p.steps))
         self._close_bar()
         self._mark(stage, {"seconds": time.perf_counter() - start, "steps": p.steps, "batch_size": batch,
@@ -231,7 +239,7 @@ class Demo:
         self.say(f"smolmem demo -> {self.out}  (estimated {sum(est.values()) / 60:.0f} min on a 2-core CPU: "
                  + ", ".join(f"{k} {v / 60:.1f}" for k, v in est.items()) + " min)")
         self.record()
-        world_model = self.train_world_model()
+        world_model = self.train_world_model() if self.plan.world_model else None
         for variant in self.plan.variants:
             self.train(variant, world_model)
         for variant in self.plan.variants:

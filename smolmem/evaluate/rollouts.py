@@ -157,7 +157,7 @@ def _worker(spec: EvalSpec, seeds: list[int], video_seeds: set[int], out: Callab
         preprocessor_overrides={"device_processor": {"device": str(policy.config.device)},
                                 "rename_observations_processor": {"rename_map": spec.rename_map}})
     env_pre, env_post = make_env_pre_post_processors(env_cfg=env_cfg, policy_cfg=policy_cfg)
-    label = f"{spec.task}  {spec.label or _checkpoint_name(spec.policy_path)}"
+    label = f"{spec.task}  {spec.label or checkpoint_name(spec.policy_path)}"
     try:
         for seed in seeds:
             frames: list[np.ndarray] = []
@@ -201,7 +201,8 @@ def _worker(spec: EvalSpec, seeds: list[int], video_seeds: set[int], out: Callab
         close_envs(envs)
 
 
-def _checkpoint_name(path: str) -> str:
+def checkpoint_name(path: str) -> str:
+    """A run's name from its checkpoint path (`<run>/checkpoints/<step>/pretrained_model` -> `<run>`)."""
     parts = Path(str(path)).parts
     if len(parts) >= 4 and parts[-1] == "pretrained_model" and parts[-3] == "checkpoints":
         return parts[-4]  # <run>/checkpoints/<step>/pretrained_model

@@ -1,0 +1,95 @@
+"""`smolmem demo --quick` end to end: interrupted, resumed, and its artifacts load and agree with the JSON."""
+
+import json
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+BIN = Path(sys.executable).parent
+
+
+def _stages(out: Path) -> dict:
+    path = out / "demo_state.json"
+    return json.loads(path.read_text()).get("stages", {}) if path.is_file() else {}
+
+
+@pytest.mark.slow
+def test_quick_demo_resumes_after_interruption_and_writes_a_consistent_report(tmp_path):
+    out = tmp_path / "demo"
+    cmd = [str(BIN / "smolmem"), "demo", "--quick", "--output", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 600
+    while "world_model" not in _stages(out) and proc.poll() is None and time.time() < deadline:
+        time.sleep(1)
+    assert proc.poll() is None, proc.communicate()[1][-3000:]
+    time.sleep(3)  # inside the first policy training run
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=180)
+    assert proc.returncode == 130 and "re-run the same command" in err and "Traceback" not in err
+    before = _stages(out)
+    assert "record" in before and "train_smolmem" not in before
+
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=1200)
+    assert done.returncode == 0, done.stderr[-3000:]
+    after = _stages(out)
+    assert after["record"] == before["record"] and after["world_model"] == before["world_model"]  # not redone
+    for name in ("report.md", "results.json", "plots/success.png", "plots/loss.png", "rollouts.mp4"):
+        assert (out / name).stat().st_size > 0, name
+    assert list((out / "eval" / "smolmem" / "CueRecall" / "rerun").glob("*.rrd"))
+
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from smolmem.policy.modeling_smolmem import SmolMemPolicy
+
+    ds = LeRobotDataset("smolmem/demo_so101", root=out / "dataset")
+    assert ds.meta.total_episodes == 4 and len(ds.meta.tasks) >= 2  # CueRecall and PickPlace instructions
+    on = SmolMemPolicy.from_pretrained(out / "train" / "smolmem" / "checkpoints" / "last" / "pretrained_model")
+    off = SmolMemPolicy.from_pretrained(out / "train" / "memory_off" / "checkpoints" / "last" / "pretrained_model")
+    assert on.config.use_memory and not off.config.use_memory and on.config.backbone == "nano"
+
+    results = json.loads((out / "results.json").read_text())
+    table = {}
+    for line in (out / "report.md").read_text().splitlines():
+        m = re.match(r"\| (\w+) \| (\w+) \| (\d+)/(\d+) \| ([\d.]+) \| ([\d.]+)–([\d.]+) \|", line)
+        if m:
+            table[(m[1], m[2])] = (int(m[3]), int(m[4]), float(m[5]), float(m[6]), float(m[7]))
+    assert len(table) == 4 == len(results["rows"])
+    for r in results["rows"]:
+        k, n, pc, lo, hi = table[(r["task"], r["variant"])]
+        assert (k, n) == (r["successes"], r["n"]) and pc == round(r["pc_success"], 1)
+        assert (lo, hi) == (round(r["ci95"][0], 1), round(r["ci95"][1], 1))
+        per_episode = json.loads((out / "eval" / r["variant"] / r["task"] / "eval_info.json").read_text())["per_episode"]
+        assert k == sum(e["success"] for e in per_episode)
+
+
+def test_demo_reports_an_unwritable_output_before_any_work(tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    proc = subprocess.run([str(BIN / "smolmem"), "demo", "--quick", "--output", str(blocker / "demo")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "cannot write to" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_demo_refuses_to_mix_settings_in_one_folder(tmp_path):
+    out = tmp_path / "demo"
+    out.mkdir()
+    (out / "demo_state.json").write_text(json.dumps({"plan": {"steps": 1}, "stages": {}}))
+    proc = subprocess.run([str(BIN / "smolmem"), "demo", "--quick", "--output", str(out)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "other settings" in proc.stderr
+
+
+def test_budget_scales_the_plan():
+    from smolmem.demo.pipeline import plan_for
+    from smolmem.errors import SmolMemError
+
+    default, longer = plan_for(Path("x")), plan_for(Path("x"), budget_minutes=60)
+    assert longer.steps > default.steps and longer.eval_episodes >= default.eval_episodes
+    assert sum(plan_for(Path("x"), budget_minutes=25).estimate_s().values()) <= 26 * 60
+    with pytest.raises(SmolMemError, match="too short"):
+        plan_for(Path("x"), budget_minutes=2)
