@@ -81,7 +81,7 @@ def test_smolmem_eval_agrees_with_lerobot_eval(tiny_smolmem, tmp_path):
     n, seed = 2, 7
     ours = tmp_path / "ours"
     proc = subprocess.run([str(BIN / "smolmem"), "eval", "--policy", str(tiny_smolmem), "--task", "PickPlace",
-                           "--episodes", str(n), "--seed", str(seed), "--workers", "1", "--videos", "1",
+                           "--episodes", str(n), "--seed", str(seed), "--workers", "1", "--videos", "2",
                            "--image-size", "64", "--output", str(ours)], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     theirs = tmp_path / "theirs"
@@ -96,17 +96,20 @@ def test_smolmem_eval_agrees_with_lerobot_eval(tiny_smolmem, tmp_path):
     ref_eps = [e for group in ref.values() if isinstance(group, dict) for e in group.get("per_episode", [])]
     if ref_eps:
         assert [bool(e["success"]) for e in ref_eps] == [e["success"] for e in mine["per_episode"]]
-    # the trajectory itself: the last frame of lerobot-eval's video is where our episode ended too
+    # the trajectories themselves: every frame of lerobot-eval's videos (top camera) matches ours, up to
+    # video compression, and differs from another seed's
     import av
     import numpy as np
 
-    def last_frame(path):
+    def frames(path):
         with av.open(str(path)) as c:
-            return [f.to_ndarray(format="rgb24") for f in c.decode(video=0)][-1].astype(float)
+            return np.array([f.to_ndarray(format="rgb24") for f in c.decode(video=0)], dtype=float)
 
-    their_videos = sorted((theirs / "videos").rglob("eval_episode_*.mp4"))
-    ours_last = last_frame(ours / "videos" / f"episode_seed{seed}.mp4")[:128:2, :128:2]  # top tile, upscaled x2
-    same = np.abs(ours_last - last_frame(their_videos[0])).mean()
-    other = np.abs(ours_last - last_frame(their_videos[1])).mean()
-    assert same < 4 and same < other / 2, (same, other)
+    def diff(a, b):
+        n = min(len(a), len(b))
+        return float(np.abs(a[:n] - b[:n]).mean(axis=(1, 2, 3)).max())
+
+    theirs_first, theirs_second = (frames(p) for p in sorted((theirs / "videos").rglob("eval_episode_*.mp4"))[:2])
+    ours_first = frames(ours / "videos" / f"episode_seed{seed}.mp4")[:, :128:2, :128:2]  # top tile, drawn x2
+    assert diff(ours_first, theirs_first) < 6 < diff(ours_first, theirs_second)
     assert (ours / "success.png").is_file()

@@ -25,8 +25,10 @@ def add_parser(sub) -> None:
     p.add_argument("--videos", type=int, default=2, help="episodes to render as MP4 (default 2)")
     p.add_argument("--output", type=Path, required=True, help="output folder")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
-    p.add_argument("--image-size", type=int, default=128, help="camera resolution the policy was trained on")
-    p.add_argument("--cameras", default="top,wrist", help="comma-separated twin cameras (default top,wrist)")
+    p.add_argument("--image-size", type=int, default=None,
+                   help="twin camera resolution (default: the checkpoint's image size)")
+    p.add_argument("--cameras", default=None,
+                   help="comma-separated twin cameras (default: the ones the checkpoint was trained on)")
     p.add_argument("--rename-map", default="{}", help='JSON map of task keys to checkpoint keys, e.g. '
                                                       '\'{"observation.images.top": "observation.images.front"}\'')
     p.add_argument("--bf16", action="store_true", help="SmolMem: bf16 inference (--policy.inference_dtype=bfloat16)")
@@ -57,7 +59,8 @@ def cmd_eval(args) -> int:
         raise SmolMemError(f"--rename-map is not valid JSON ({err.msg}): e.g. '{{\"a\": \"b\"}}'") from err
     spec = EvalSpec(policy_path=args.policy, task=task_id(args.task, args.robot), episodes=args.episodes,
                     start_seed=args.seed, workers=args.workers, videos=args.videos, output_dir=args.output,
-                    device=args.device, image_size=args.image_size, cameras=args.cameras.split(","),
+                    device=args.device, image_size=args.image_size,
+                    cameras=args.cameras.split(",") if args.cameras else None,
                     rename_map=rename, policy_overrides={"inference_dtype": "bfloat16"} if args.bf16 else {})
     bar = tqdm(total=args.episodes, desc=f"eval {spec.task}", unit="ep")
     wins = 0

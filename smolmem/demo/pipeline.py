@@ -26,13 +26,13 @@ STATE_FILE = "demo_state.json"
 EVAL_SEED = 100_000  # held out: demonstrations use seeds 0, 1, 2, ...
 MIN_FREE_MB = 2_000
 
-# Seconds on the reference machine (2 cores, see docs/results.md), used for the plan and time estimates.
-RECORD_S_PER_EPISODE = {"CueRecall": 2.0, "PickPlace": 3.3}
-STEP_S = {"smolmem": 1.05, "memory_off": 0.55}
+# Seconds measured on the reference machine (2 cores; a default run took 24 min 57 s), for the plan and estimates.
+RECORD_S_PER_EPISODE = {"CueRecall": 1.9, "PickPlace": 2.4}
+STEP_S = {"smolmem": 1.15, "memory_off": 0.9}
 WORLD_MODEL_STEP_S = 0.45
 WORLD_MODEL_SLOWDOWN = 1.6
-EVAL_S_PER_EPISODE = {"CueRecall": 2.6, "PickPlace": 5.0}
-OVERHEAD_S = 120  # process starts, model loading, video encoding
+EVAL_S_PER_EPISODE = {"CueRecall": 2.0, "PickPlace": 2.7}
+OVERHEAD_S = 20  # report, plots, video concatenation
 
 BASE_ARGS = ["--policy.type=smolmem", "--policy.device=cpu", "--policy.push_to_hub=false"]
 VARIANTS = {"smolmem": ["--policy.use_memory=true"], "memory_off": ["--policy.use_memory=false"]}

@@ -42,8 +42,8 @@ class EvalSpec:
     label: str | None = None  # drawn on the videos (default: the checkpoint's name)
     output_dir: Path | None = None
     device: str = "cpu"
-    image_size: int = 128
-    cameras: list[str] = field(default_factory=lambda: ["top", "wrist"])
+    image_size: int | None = None  # None: the checkpoint's image size
+    cameras: list[str] | None = None  # None: the checkpoint's twin cameras (top, wrist), else both
     rename_map: dict[str, str] = field(default_factory=dict)
     policy_overrides: dict = field(default_factory=dict)  # e.g. {"inference_dtype": "bfloat16"}
 
@@ -53,8 +53,24 @@ class EvalSpec:
 
 def env_config(spec: EvalSpec):
     from smolmem.lerobot_plugins.env_config import SmolMemEnvConfig
+    from smolmem.sim.env import CAMERAS
 
-    return SmolMemEnvConfig(task=spec.task, image_size=spec.image_size, cameras=list(spec.cameras))
+    return SmolMemEnvConfig(task=spec.task, image_size=spec.image_size or 128, cameras=list(spec.cameras or CAMERAS))
+
+
+def resolve_inputs(spec: EvalSpec, policy_cfg) -> EvalSpec:
+    """Fill image size and cameras from what the checkpoint was trained on (unless given)."""
+    from dataclasses import replace
+
+    from smolmem.sim.env import CAMERAS
+
+    visual = {k: f for k, f in policy_cfg.input_features.items() if k.startswith("observation.images.")}
+    trained = [k.removeprefix("observation.images.") for k in visual]
+    renamed_to = {v.removeprefix("observation.images.") for v in spec.rename_map.values()}
+    cams = spec.cameras or ([c for c in trained if c in CAMERAS] if set(trained) <= set(CAMERAS) and not renamed_to
+                            else list(CAMERAS))
+    size = spec.image_size or (int(next(iter(visual.values())).shape[-1]) if visual else 128)
+    return replace(spec, cameras=cams, image_size=size)
 
 
 def load_policy_config(path: str):
@@ -224,6 +240,7 @@ def evaluate(spec: EvalSpec, progress: Callable[[dict], None] | None = None) -> 
     if spec.episodes < 1:
         raise SmolMemError("--episodes must be at least 1")
     policy_cfg = load_policy_config(spec.policy_path)  # fail fast, before any process starts
+    spec = resolve_inputs(spec, policy_cfg)
     check_features(policy_cfg, env_config(spec), spec.rename_map)
     seeds = spec.seeds()
     workers = max(1, min(spec.workers, len(seeds)))
