@@ -21,7 +21,7 @@ def _stages(out: Path) -> dict:
 @pytest.mark.slow
 def test_quick_demo_resumes_after_interruption_and_writes_a_consistent_report(tmp_path):
     out = tmp_path / "demo"
-    cmd = [str(BIN / "smolmem"), "demo", "--quick", "--output", str(out)]
+    cmd = [str(BIN / "smolmem"), "demo", "--quick", "--world-model", "--output", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 600
     while "world_model" not in _stages(out) and proc.poll() is None and time.time() < deadline:

@@ -27,6 +27,8 @@ def test_table_from_eval_json_and_markdown_update(tmp_path):
     assert lines.index(pick) < lines.index(cue)  # PickPlace, CueRecall, Conveyor order
     assert "80% (8/10; 49–94)" in cue and "30% (3/10; 11–60)" in cue and cue.endswith("not run |")
     assert "50% (5/10; 24–76)" in pick and pick.count("not run") == 2
+    conveyor = next(line for line in lines if "Conveyor" in line)
+    assert conveyor.count("not run") == 3  # every task has a row, measured or not
     doc = tmp_path / "results.md"
     doc.write_text(f"# Results\n\nOur words before.\n\n{BEGIN}\nold table\n{END}\n\nOur words after.\n")
     update_markdown(doc, table)

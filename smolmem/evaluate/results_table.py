@@ -49,11 +49,11 @@ def load_rows(paths: list[Path]) -> tuple[list[dict], dict]:
 
 def render_table(rows: list[dict], training: dict, variants: list[str] | None = None) -> str:
     variants = variants or list(dict.fromkeys(r["variant"] for r in rows))
-    tasks = [t for t in TASK_ORDER if any(r["task"] == t for r in rows)] + sorted(
-        {r["task"] for r in rows} - set(TASK_ORDER))
+    tasks = list(TASK_ORDER) + sorted({r["task"] for r in rows} - set(TASK_ORDER))
+    robots = sorted({r["robot"] for r in rows}) or [""]
     out = ["| task | " + " | ".join(variants) + " |", "|---|" + "---|" * len(variants)]
     for task in tasks:
-        for robot in sorted({r["robot"] for r in rows if r["task"] == task}):
+        for robot in robots:
             cells = []
             for v in variants:
                 r = next((x for x in rows if x["task"] == task and x["robot"] == robot and x["variant"] == v), None)
