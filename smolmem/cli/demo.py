@@ -27,5 +27,5 @@ def cmd_demo(args) -> int:
 
     out = args.output or Path("outputs/demo") / dt.date.today().isoformat()
     plan = plan_for(out, budget_minutes=args.budget_minutes, quick=args.quick, world_model=args.world_model)
-    Demo(plan).run()
+    Demo(plan, say=print).run()
     return 0

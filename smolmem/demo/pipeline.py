@@ -95,7 +95,7 @@ def plan_for(output: Path, budget_minutes: float | None = None, quick: bool = Fa
 class Demo:
     """Runs the stages of a plan in order, skipping the ones `demo_state.json` marks done."""
 
-    def __init__(self, plan: DemoPlan, say: Callable[[str], None] = print):
+    def __init__(self, plan: DemoPlan, say: Callable[[str], None] = logger.info):
         self.plan = plan
         self.out = Path(plan.output)
         self.say = say

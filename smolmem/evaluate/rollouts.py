@@ -226,6 +226,11 @@ def checkpoint_name(path: str) -> str:
 
 
 def _process_main(spec: EvalSpec, seeds: list[int], video_seeds: set[int], q, threads: int) -> None:
+    import threading
+
+    from tqdm import tqdm
+
+    tqdm.set_lock(threading.RLock())  # tqdm's default multiprocessing lock would leak semaphores at exit
     try:
         _worker(spec, seeds, video_seeds, q.put, threads)
     except SmolMemError as err:
