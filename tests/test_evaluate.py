@@ -113,3 +113,19 @@ def test_smolmem_eval_agrees_with_lerobot_eval(tiny_smolmem, tmp_path):
     ours_first = frames(ours / "videos" / f"episode_seed{seed}.mp4")[:, :128:2, :128:2]  # top tile, drawn x2
     assert diff(ours_first, theirs_first) < 6 < diff(ours_first, theirs_second)
     assert (ours / "success.png").is_file()
+
+
+def test_gate_bar_length_follows_the_gate():
+    import numpy as np
+
+    from smolmem.evaluate.rollouts import draw_gate_frame
+
+    cams = np.zeros((64, 64, 3), np.uint8)
+
+    def orange_pixels(gate):
+        img = draw_gate_frame(cams, cams, gate, 10, "x")
+        return int(((img[..., 0] > 200) & (img[..., 1] > 120) & (img[..., 1] < 180) & (img[..., 2] < 60)).sum())
+
+    low, high = orange_pixels(0.2), orange_pixels(0.8)
+    assert high > 3 * low > 0
+    assert draw_gate_frame(cams, None, None, 0, "x").shape == (128 + 40, 128, 3)

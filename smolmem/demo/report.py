@@ -81,7 +81,8 @@ def write_report(out: Path, state: dict, plan) -> Path:
     plot_success(results["rows"], plots / "success.png", chance=results["chance"])
     curves = {v: read_loss_curve(out / "train" / f"{v}.log") for v in results["training"]}
     plot_losses({v: c for v, c in curves.items() if c}, plots / "loss.png")
-    videos = sorted((out / "eval").glob("*/*/videos/*.mp4"))
+    videos = [v for variant in plan.variants for task in plan.tasks  # SmolMem's rollouts first
+              for v in sorted((out / "eval" / variant / task / "videos").glob("*.mp4"))]
     rollout = concat_videos(videos, out / "rollouts.mp4")
     rrds = sorted((out / "eval").glob("*/*/rerun/*.rrd"))
     tmp = out / "results.json.tmp"

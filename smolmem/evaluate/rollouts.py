@@ -121,7 +121,13 @@ def memory_gate(policy) -> float | None:
     return float(np.mean(gates)) if gates else None
 
 
-def draw_gate_frame(top: np.ndarray, wrist: np.ndarray | None, gate: float | None, step: int, label: str) -> np.ndarray:
+def has_memory(policy) -> bool:
+    model = getattr(policy, "model", None)
+    return any(hasattr(model, name) for name in ("per_memory", "cog_memory"))
+
+
+def draw_gate_frame(top: np.ndarray, wrist: np.ndarray | None, gate: float | None, step: int, label: str,
+                    memory: bool = True) -> np.ndarray:
     """Cameras side by side (upscaled x2) with a gate bar and the step drawn underneath."""
     from PIL import Image, ImageDraw
 
@@ -139,7 +145,7 @@ def draw_gate_frame(top: np.ndarray, wrist: np.ndarray | None, gate: float | Non
         draw.rectangle([x0, h + 22, x0 + int((x1 - x0) * gate), h + 34], fill=(240, 150, 30))
         draw.text((x1 + 6, h + 22), f"g={gate:.2f}", fill=(240, 150, 30))
     else:
-        draw.text((6, h + 22), "no memory", fill=(150, 150, 150))
+        draw.text((6, h + 22), "memory: nothing stored yet" if memory else "no memory", fill=(150, 150, 150))
     return np.asarray(canvas)
 
 
@@ -174,6 +180,7 @@ def _worker(spec: EvalSpec, seeds: list[int], video_seeds: set[int], out: Callab
                                 "rename_observations_processor": {"rename_map": spec.rename_map}})
     env_pre, env_post = make_env_pre_post_processors(env_cfg=env_cfg, policy_cfg=policy_cfg)
     label = f"{spec.task}  {spec.label or checkpoint_name(spec.policy_path)}"
+    with_memory = has_memory(policy)
     try:
         for seed in seeds:
             frames: list[np.ndarray] = []
@@ -190,7 +197,7 @@ def _worker(spec: EvalSpec, seeds: list[int], video_seeds: set[int], out: Callab
                     cams = {c: twin.render_camera(c) for c in twin.camera_names[:2]}
                     tiles = list(cams.values())
                     frames.append(draw_gate_frame(tiles[0], tiles[1] if len(tiles) > 1 else None, gate,
-                                                  twin.step_count, label))
+                                                  twin.step_count, label, memory=with_memory))
                     if rrd is not None:
                         rrd.log(twin.step_count, cams, twin.joint_positions(), gate)
 
