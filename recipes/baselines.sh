@@ -10,6 +10,7 @@ ROBOT=${1:?robot}
 TASK=${2:?task}
 STEPS=${STEPS:-1500}
 EVAL_EPISODES=${EVAL_EPISODES:-50}
+WM_STEPS=${WM_STEPS:-150}
 OUT=${OUT:-outputs/recipes/${ROBOT}_${TASK}_nano}
 BIN=${BIN:-.venv/bin}
 VARIANTS=${VARIANTS:-"smolmem memory_off wm_off fifo add act"}
@@ -19,7 +20,7 @@ COMMON="--dataset.repo_id=$NAME --dataset.root=$OUT/dataset --policy.device=cpu 
 --steps=$STEPS --save_freq=$STEPS --batch_size=8"
 SMOL="--policy.type=smolmem $PRESET --policy.scheduler_warmup_steps=50 --policy.scheduler_decay_steps=$STEPS"
 WM="$OUT/train/world_model/checkpoints/last/pretrained_model"
-[ -d "$WM" ] || "$BIN/lerobot-train" $COMMON $SMOL --policy.training_stage=world_model --steps=150 --save_freq=150 \
+[ -d "$WM" ] || "$BIN/lerobot-train" $COMMON $SMOL --policy.training_stage=world_model --steps="$WM_STEPS" --save_freq="$WM_STEPS" \
     --output_dir="$OUT/train/world_model"
 for v in $VARIANTS; do
   run="$OUT/variants/$v"

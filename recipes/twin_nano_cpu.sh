@@ -12,6 +12,7 @@ TASK=${2:?task: PickPlace, CueRecall or Conveyor}
 EPISODES=${EPISODES:-50}
 STEPS=${STEPS:-1500}
 EVAL_EPISODES=${EVAL_EPISODES:-50}
+WM_STEPS=${WM_STEPS:-150}
 OUT=${OUT:-outputs/recipes/${ROBOT}_${TASK}_nano}
 BIN=${BIN:-.venv/bin}
 NAME=local/${ROBOT}_$(echo "$TASK" | tr '[:upper:]' '[:lower:]')
@@ -19,7 +20,7 @@ NAME=local/${ROBOT}_$(echo "$TASK" | tr '[:upper:]' '[:lower:]')
 [ -f "$OUT/dataset/meta/info.json" ] && RESUME=--resume || RESUME=
 "$BIN/smolmem" sim record --robot "$ROBOT" --task "$TASK" --episodes "$EPISODES" --repo-id "$NAME" --root "$OUT/dataset" $RESUME
 "$BIN/smolmem" train --repo-id "$NAME" --root "$OUT/dataset" --output-dir "$OUT/train" --preset nano-cpu \
-    --world-model-steps 150 --steps "$STEPS" -- --batch_size=8 --policy.scheduler_warmup_steps=50 \
+    --world-model-steps "$WM_STEPS" --steps "$STEPS" -- --batch_size=8 --policy.scheduler_warmup_steps=50 \
     --policy.scheduler_decay_steps="$STEPS"
 "$BIN/smolmem" eval --policy "$OUT/train/policy/checkpoints/last/pretrained_model" --robot "$ROBOT" --task "$TASK" \
     --episodes "$EVAL_EPISODES" --output "$OUT/eval"

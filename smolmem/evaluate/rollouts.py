@@ -75,6 +75,7 @@ def resolve_inputs(spec: EvalSpec, policy_cfg) -> EvalSpec:
 
 def load_policy_config(path: str):
     """The checkpoint's LeRobot config, with a clear error when it is not one."""
+    import lerobot.policies  # noqa: F401  (registers LeRobot's own policy types: act, diffusion, smolvla, ...)
     from lerobot.configs.policies import PreTrainedConfig
 
     import smolmem.lerobot_plugins  # noqa: F401  (registers the smolmem policy/env types)
