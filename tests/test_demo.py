@@ -13,6 +13,11 @@ import pytest
 BIN = Path(sys.executable).parent
 
 
+def _sigint_as_in_a_terminal() -> None:
+    """A CI shell may start us in the background with SIGINT ignored, which the child would inherit."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _stages(out: Path) -> dict:
     path = out / "demo_state.json"
     return json.loads(path.read_text()).get("stages", {}) if path.is_file() else {}
@@ -22,7 +27,8 @@ def _stages(out: Path) -> dict:
 def test_quick_demo_resumes_after_interruption_and_writes_a_consistent_report(tmp_path):
     out = tmp_path / "demo"
     cmd = [str(BIN / "smolmem"), "demo", "--quick", "--world-model", "--output", str(out)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_sigint_as_in_a_terminal)
     deadline = time.time() + 600
     while "world_model" not in _stages(out) and proc.poll() is None and time.time() < deadline:
         time.sleep(1)

@@ -16,6 +16,11 @@ from smolmem.cli.main import main as cli
 from smolmem.sim.record import RecordConfig, record_dataset
 
 
+def _sigint_as_in_a_terminal() -> None:
+    """A CI shell may start us in the background with SIGINT ignored, which the child would inherit."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_dataset_round_trip_with_delta_timestamps(cue_dataset):
     ds = cue_dataset
     assert ds.meta.total_episodes == 2 and ds.fps == 30
@@ -64,7 +69,7 @@ def test_ctrl_c_keeps_finished_episodes(tmp_path):
     root = tmp_path / "ds"
     proc = subprocess.Popen([sys.executable, "-m", "smolmem.cli.main", "sim", "record", "--task", "CueRecall",
                              "--episodes", "30", "--repo-id", "local/c", "--root", str(root), "--image-size", "64"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, preexec_fn=_sigint_as_in_a_terminal)
     first_video = Path("videos/observation.images.top/chunk-000/file-000.mp4")
     deadline = time.time() + 240
     while time.time() < deadline and not any((r / first_video).exists() for r in (root, tmp_path / "ds.partial")):
