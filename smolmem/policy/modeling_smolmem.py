@@ -26,6 +26,7 @@ from smolmem.errors import SmolMemError
 from smolmem.policy.backbone import TOKENS_PER_FRAME, Backbone, NanoBackbone, PrefixEncoding, TinyBackbone
 from smolmem.policy.configuration_smolmem import CHECKPOINT_FORMAT, SmolMemConfig
 from smolmem.policy.expert import ActionExpert, ExpertShape
+from smolmem.policy.frame_cache import FrameCache, frame_keys, pack_prefix, unpack_prefix
 from smolmem.policy.memory import BankState, MemoryStream, append_and_consolidate
 from smolmem.policy.world_model import ImaginationFusion, LatentWorldModel, distillation_loss
 
@@ -158,7 +159,8 @@ class SmolMemPolicy(PreTrainedPolicy):
         self.state_dim = config.robot_state_feature.shape[0] if config.robot_state_feature else 0
         self.action_dim = config.action_feature.shape[0]
         self.model = SmolMemModel(config, max(1, self.state_dim), self.action_dim, len(self.camera_keys))
-        self._feature_cache: dict[int, Tensor] = {}  # dataset frame index -> frozen vision features (bf16)
+        self._feature_cache = FrameCache(config.max_cached_frames)  # frame -> frozen vision features
+        self._prefix_cache = FrameCache(config.max_cached_frames)  # frame -> whole prefix (frozen connector)
         self._bf16 = False
         if config.world_model_path and load_world_model:  # a saved stage-2 checkpoint carries its world model
             self.load_world_model(config.world_model_path)
@@ -167,7 +169,6 @@ class SmolMemPolicy(PreTrainedPolicy):
         if config.freeze_connector:
             self.model.backbone.connector.requires_grad_(False)
             self.model.state_proj.requires_grad_(False)
-        self._prefix_cache: dict[int, tuple] = {}  # dataset frame index -> its whole prefix encoding (bf16)
         self.reset()
 
     # ---------------------------------------------------------------- episode state
@@ -236,78 +237,44 @@ class SmolMemPolicy(PreTrainedPolicy):
             batch[OBS_LANGUAGE_ATTENTION_MASK].bool()
 
     def _encode_frames(self, images, cam_mask, state, lang_ids, lang_mask, features=None) -> PrefixEncoding:
-        """Encode all G frames of a (B, G, ...) batch at once -> a B*G batch (frame-major inside each sample)."""
+        """Encode all G frames of a (B, G, ...) batch at once -> a B*G batch (row sample * G + frame)."""
         b, g = images.shape[:2]
         return self.model.encode(images.flatten(0, 1), cam_mask.repeat_interleave(g, 0), state.flatten(0, 1),
                                  lang_ids.repeat_interleave(g, 0), lang_mask.repeat_interleave(g, 0), features)
-
-    def _frame_keys(self, batch: dict[str, Tensor], b: int) -> list[int] | None:
-        """Dataset index of every (sample, group frame) at position sample * G + frame (the layout of
-        `_encode_frames`); None when the batch lacks indices."""
-        if "index" not in batch or "frame_index" not in batch:
-            return None
-        device = batch["index"].device
-        offsets = torch.tensor(self.config.group_offsets, device=device)
-        now, frame = batch["index"].reshape(b, 1).long(), batch["frame_index"].reshape(b, 1).long()
-        # LeRobot clamps frames before the episode start to its first frame
-        return torch.where(frame + offsets >= 0, now + offsets, now - frame).flatten().tolist()
 
     def _cached_prefix(self, batch: dict[str, Tensor], inputs) -> PrefixEncoding | None:
         """With a frozen connector: whole prefix encodings (B*G frames) from the RAM cache, computing missing ones."""
         images, cam_mask, state, lang_ids, lang_mask = inputs
         b, g = images.shape[:2]
-        keys = self._frame_keys(batch, b) if self.config.cache_vision_features else None
+        keys = frame_keys(batch, self.config.group_offsets, b) if self.config.cache_vision_features else None
         if keys is None:
             return None
-        todo = [i for i, k in enumerate(keys) if k not in self._prefix_cache]
-        fresh = {}
-        if todo:
+
+        def compute(todo: list[int]) -> list[tuple]:
             rows = torch.tensor(todo, device=images.device)
-            sample = rows // g
             with torch.no_grad():
-                enc = self.model.encode(images.flatten(0, 1)[rows], cam_mask[sample], state.flatten(0, 1)[rows],
-                                        lang_ids[sample], lang_mask[sample])
-            for j, i in enumerate(todo):
-                n = int(enc.prefix_mask[j].nonzero().max()) + 1  # real length (right padding dropped)
-                item = ([(k[j, :, :n].to(torch.bfloat16), v[j, :, :n].to(torch.bfloat16)) for k, v in enc.layer_kv],
-                        enc.prefix_mask[j, :n], enc.visual_features[j].to(torch.bfloat16), enc.camera_mask[j],
-                        enc.cognitive[j])
-                fresh[i] = item
-                if len(self._prefix_cache) < self.config.max_cached_frames:
-                    self._prefix_cache[keys[i]] = item
-        items = [fresh[i] if i in fresh else self._prefix_cache[k] for i, k in enumerate(keys)]
-        length = max(it[1].shape[0] for it in items)
-        dtype = self.model.backbone.lm_dtype
+                return pack_prefix(self.model.encode(images.flatten(0, 1)[rows], cam_mask[rows // g],
+                                                     state.flatten(0, 1)[rows], lang_ids[rows // g],
+                                                     lang_mask[rows // g]))
 
-        def pad(t: Tensor) -> Tensor:  # (kv_heads, n, d) -> (kv_heads, length, d)
-            return F.pad(t, (0, 0, 0, length - t.shape[1]))
-
-        layer_kv = [(torch.stack([pad(it[0][layer][0]) for it in items]).to(dtype),
-                     torch.stack([pad(it[0][layer][1]) for it in items]).to(dtype)) for layer in range(len(items[0][0]))]
-        mask = torch.stack([F.pad(it[1], (0, length - it[1].shape[0])) for it in items])
-        return PrefixEncoding(layer_kv, mask, torch.stack([it[2] for it in items]).float(),
-                              torch.stack([it[3] for it in items]), torch.stack([it[4] for it in items]).float())
+        return unpack_prefix(self._prefix_cache.lookup(keys, compute), self.model.backbone.lm_dtype)
 
     def _cached_features(self, batch: dict[str, Tensor], images: Tensor) -> Tensor | None:
         """Vision features (B*G, C, 64, F) from the RAM cache, computing and storing the frames it lacks."""
-        b, g = images.shape[:2]
-        keys = self._frame_keys(batch, b) if self.config.cache_vision_features else None
+        b = images.shape[0]
+        keys = frame_keys(batch, self.config.group_offsets, b) if self.config.cache_vision_features else None
         if keys is None:
             return None
-        todo = [i for i, k in enumerate(keys) if k not in self._feature_cache]
-        if todo:
+
+        def compute(todo: list[int]) -> list[Tensor]:
             bb = self.model.backbone
             flat = images.flatten(0, 1)[todo]
             with torch.no_grad():
-                new = bb.vision_features(flat.flatten(0, 1).to(bb.vision_dtype)).reshape(len(todo), flat.shape[1],
-                                                                                        TOKENS_PER_FRAME, -1)
-            for i, f in zip(todo, new.to(torch.bfloat16), strict=True):
-                if len(self._feature_cache) < self.config.max_cached_frames:
-                    self._feature_cache[keys[i]] = f
-            fresh = dict(zip(todo, new, strict=True))
-        else:
-            fresh = {}
-        return torch.stack([fresh[i] if i in fresh else self._feature_cache[k].float() for i, k in enumerate(keys)])
+                feats = bb.vision_features(flat.flatten(0, 1).to(bb.vision_dtype))
+            return list(feats.reshape(len(todo), flat.shape[1], TOKENS_PER_FRAME, -1))
+
+        items = self._feature_cache.lookup(keys, compute, store=lambda f: f.to(torch.bfloat16))
+        return torch.stack([f.float() for f in items])
 
     # ---------------------------------------------------------------- training
     def get_optim_params(self):

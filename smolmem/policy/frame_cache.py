@@ -1,0 +1,72 @@
+"""CPU training caches: what the frozen parts compute for each dataset frame, kept in RAM (bf16) across steps.
+
+Two granularities share one mechanism: the vision tower's features (valid whenever the images are not
+augmented) and, with a frozen connector, the whole prefix encoding (every kept LM layer's K/V, the
+visual features, the cognitive token), which removes the language model from the training step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from smolmem.policy.backbone import PrefixEncoding
+
+
+def frame_keys(batch: dict[str, Tensor], offsets: list[int], b: int) -> list[int] | None:
+    """Dataset index of every (sample, group frame) at position sample * G + frame; None without indices."""
+    if "index" not in batch or "frame_index" not in batch:
+        return None
+    off = torch.tensor(offsets, device=batch["index"].device)
+    now, frame = batch["index"].reshape(b, 1).long(), batch["frame_index"].reshape(b, 1).long()
+    # LeRobot clamps frames before the episode start to its first frame
+    return torch.where(frame + off >= 0, now + off, now - frame).flatten().tolist()
+
+
+class FrameCache:
+    """Dataset frame index -> stored item, bounded by `max_frames` (later frames are computed, not kept)."""
+
+    def __init__(self, max_frames: int):
+        self.max_frames = max_frames
+        self.items: dict[int, object] = {}
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def lookup(self, keys: list[int], compute: Callable[[list[int]], list], store: Callable = lambda x: x) -> list:
+        """Items for `keys` (positions in the batch); `compute(positions)` makes the missing ones, `store`
+        turns a fresh item into its cached form. Fresh items are returned as computed."""
+        todo = [i for i, k in enumerate(keys) if k not in self.items]
+        fresh = dict(zip(todo, compute(todo), strict=True)) if todo else {}
+        for i in todo:
+            if len(self.items) < self.max_frames:
+                self.items[keys[i]] = store(fresh[i])
+        return [fresh[i] if i in fresh else self.items[k] for i, k in enumerate(keys)]
+
+
+def pack_prefix(enc: PrefixEncoding) -> list[tuple]:
+    """One bf16 item per frame of an encoding, its right padding dropped."""
+    items = []
+    for j in range(enc.prefix_mask.shape[0]):
+        n = int(enc.prefix_mask[j].nonzero().max()) + 1
+        items.append(([(k[j, :, :n].to(torch.bfloat16), v[j, :, :n].to(torch.bfloat16)) for k, v in enc.layer_kv],
+                      enc.prefix_mask[j, :n], enc.visual_features[j].to(torch.bfloat16), enc.camera_mask[j],
+                      enc.cognitive[j]))
+    return items
+
+
+def unpack_prefix(items: list[tuple], dtype: torch.dtype) -> PrefixEncoding:
+    """Stack per-frame items back into a batch, padding prefixes of different lengths (masked out)."""
+    length = max(it[1].shape[0] for it in items)
+
+    def pad(t: Tensor) -> Tensor:  # (kv_heads, n, d) -> (kv_heads, length, d)
+        return F.pad(t, (0, 0, 0, length - t.shape[1]))
+
+    layer_kv = [(torch.stack([pad(it[0][layer][0]) for it in items]).to(dtype),
+                 torch.stack([pad(it[0][layer][1]) for it in items]).to(dtype)) for layer in range(len(items[0][0]))]
+    mask = torch.stack([F.pad(it[1], (0, length - it[1].shape[0])) for it in items])
+    return PrefixEncoding(layer_kv, mask, torch.stack([it[2] for it in items]).float(),
+                          torch.stack([it[3] for it in items]), torch.stack([it[4] for it in items]).float())
