@@ -26,12 +26,12 @@ STATE_FILE = "demo_state.json"
 EVAL_SEED = 100_000  # held out: demonstrations use seeds 0, 1, 2, ...
 MIN_FREE_MB = 2_000
 
-# Seconds measured on the reference machine (2 cores; a default run took 24 min 57 s), for the plan and estimates.
-RECORD_S_PER_EPISODE = {"CueRecall": 1.9, "PickPlace": 2.4}
-STEP_S = {"smolmem": 1.15, "memory_off": 0.9}
+# Seconds measured on the reference machine (2 cores; a 1200-step run took 27 min 6 s), for the plan and estimates.
+RECORD_S_PER_EPISODE = {"CueRecall": 1.5, "PickPlace": 2.0}
+STEP_S = {"smolmem": 0.67, "memory_off": 0.51}
 WORLD_MODEL_STEP_S = 0.45
 WORLD_MODEL_SLOWDOWN = 1.6
-EVAL_S_PER_EPISODE = {"CueRecall": 2.0, "PickPlace": 2.7}
+EVAL_S_PER_EPISODE = {"CueRecall": 1.5, "PickPlace": 2.3}
 OVERHEAD_S = 20  # report, plots, video concatenation
 
 BASE_ARGS = ["--policy.type=smolmem", "--policy.device=cpu", "--policy.push_to_hub=false"]
@@ -45,7 +45,7 @@ class DemoPlan:
     output: Path
     tasks: tuple[str, ...] = ("CueRecall", "PickPlace")
     episodes_per_task: int = 30
-    steps: int = 600
+    steps: int = 1000
     # The world model's imagination costs ~60% more per policy step on a 2-core CPU (it and the perceptual
     # memory each run on 128 tokens), which does not fit the default 25 minutes: on with --world-model.
     world_model: bool = False

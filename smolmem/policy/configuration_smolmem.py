@@ -56,6 +56,10 @@ class SmolMemConfig(PreTrainedConfig):
     memory_group_stride: int = 5
     # At inference, write memory every `observe_every` calls of select_action (1 = every frame).
     observe_every: int = 1
+    # Frames per second of the training dataset, taken from its metadata when lerobot-train builds the policy.
+    # LeRobot's processors pass `timestamp` but drop `frame_index`; the frame index (memory timesteps, cache
+    # keys) is recovered as round(timestamp * dataset_fps).
+    dataset_fps: float | None = None
 
     # Tiny latent world model
     use_world_model: bool = True

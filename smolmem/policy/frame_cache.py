@@ -16,12 +16,12 @@ from torch import Tensor
 from smolmem.policy.backbone import PrefixEncoding
 
 
-def frame_keys(batch: dict[str, Tensor], offsets: list[int], b: int) -> list[int] | None:
+def frame_keys(index: Tensor | None, frame_index: Tensor | None, offsets: list[int], b: int) -> list[int] | None:
     """Dataset index of every (sample, group frame) at position sample * G + frame; None without indices."""
-    if "index" not in batch or "frame_index" not in batch:
+    if index is None or frame_index is None:
         return None
-    off = torch.tensor(offsets, device=batch["index"].device)
-    now, frame = batch["index"].reshape(b, 1).long(), batch["frame_index"].reshape(b, 1).long()
+    off = torch.tensor(offsets, device=index.device)
+    now, frame = index.reshape(b, 1).long(), frame_index.reshape(b, 1).long()
     # LeRobot clamps frames before the episode start to its first frame
     return torch.where(frame + off >= 0, now + off, now - frame).flatten().tolist()
 

@@ -159,6 +159,10 @@ class SmolMemPolicy(PreTrainedPolicy):
         self.state_dim = config.robot_state_feature.shape[0] if config.robot_state_feature else 0
         self.action_dim = config.action_feature.shape[0]
         self.model = SmolMemModel(config, max(1, self.state_dim), self.action_dim, len(self.camera_keys))
+        meta = kwargs.get("dataset_meta")
+        if meta is not None and getattr(meta, "fps", None):
+            config.dataset_fps = float(meta.fps)
+        self._warned_no_frame_index = False
         self._feature_cache = FrameCache(config.max_cached_frames)  # frame -> frozen vision features
         self._prefix_cache = FrameCache(config.max_cached_frames)  # frame -> whole prefix (frozen connector)
         self._bf16 = False
@@ -242,11 +246,24 @@ class SmolMemPolicy(PreTrainedPolicy):
         return self.model.encode(images.flatten(0, 1), cam_mask.repeat_interleave(g, 0), state.flatten(0, 1),
                                  lang_ids.repeat_interleave(g, 0), lang_mask.repeat_interleave(g, 0), features)
 
+    def _frame_index(self, batch: dict[str, Tensor]) -> Tensor | None:
+        """Each sample's frame index in its episode: given, or from the timestamp LeRobot's processors keep."""
+        if "frame_index" in batch:
+            return batch["frame_index"]
+        if "timestamp" in batch and self.config.dataset_fps:
+            return torch.round(batch["timestamp"].double() * self.config.dataset_fps).long()
+        if not self._warned_no_frame_index:
+            logger.warning("the batch has neither frame_index nor timestamp with a known dataset fps: memory "
+                           "timesteps count from 0 and the frame caches are off")
+            self._warned_no_frame_index = True
+        return None
+
     def _cached_prefix(self, batch: dict[str, Tensor], inputs) -> PrefixEncoding | None:
         """With a frozen connector: whole prefix encodings (B*G frames) from the RAM cache, computing missing ones."""
         images, cam_mask, state, lang_ids, lang_mask = inputs
         b, g = images.shape[:2]
-        keys = frame_keys(batch, self.config.group_offsets, b) if self.config.cache_vision_features else None
+        keys = frame_keys(batch.get("index"), self._frame_index(batch), self.config.group_offsets, b) \
+            if self.config.cache_vision_features else None
         if keys is None:
             return None
 
@@ -262,7 +279,8 @@ class SmolMemPolicy(PreTrainedPolicy):
     def _cached_features(self, batch: dict[str, Tensor], images: Tensor) -> Tensor | None:
         """Vision features (B*G, C, 64, F) from the RAM cache, computing and storing the frames it lacks."""
         b = images.shape[0]
-        keys = frame_keys(batch, self.config.group_offsets, b) if self.config.cache_vision_features else None
+        keys = frame_keys(batch.get("index"), self._frame_index(batch), self.config.group_offsets, b) \
+            if self.config.cache_vision_features else None
         if keys is None:
             return None
 
@@ -299,7 +317,8 @@ class SmolMemPolicy(PreTrainedPolicy):
         if enc is None:
             features = self._cached_features(batch, images)
             enc = self._encode_frames(images, cam_mask, state, lang_ids, lang_mask, features)
-        now = batch.get("frame_index", torch.zeros(b, device=images.device)).reshape(b).float()
+        frame_index = self._frame_index(batch)
+        now = torch.zeros(b, device=images.device) if frame_index is None else frame_index.reshape(b).float()
         actions, action_pad = batch[ACTION], batch.get(f"{ACTION}_is_pad")
         if actions.shape[-1] != self.action_dim:
             raise SmolMemError(f"the batch's actions have {actions.shape[-1]} values, the policy predicts {self.action_dim}")
