@@ -45,7 +45,7 @@ class DemoPlan:
     output: Path
     tasks: tuple[str, ...] = ("CueRecall", "PickPlace")
     episodes_per_task: int = 30
-    steps: int = 1000
+    steps: int = 800
     # The world model's imagination costs ~60% more per policy step on a 2-core CPU (it and the perceptual
     # memory each run on 128 tokens), which does not fit the default 25 minutes: on with --world-model.
     world_model: bool = False
