@@ -32,9 +32,8 @@ from smolmem.sim.experts import make_expert  # noqa: E402
 from smolmem.sim.record import RecordConfig, record_dataset  # noqa: E402
 
 
-def expert_actions_per_cue(seed: int, step: int, image_size: int) -> np.ndarray:
+def expert_actions_per_cue(env: gym.Env, seed: int, step: int) -> np.ndarray:
     """(K, action_dim): the expert's action at `step` of episode `seed` for each possible cue."""
-    env = gym.make(env_id("so101", "CueRecall"), image_size=image_size, cameras=("top",))
     out = []
     for cue in range(env.unwrapped.task_spec.num_spots):
         env.reset(seed=seed, options={"cue_index": cue})
@@ -42,7 +41,6 @@ def expert_actions_per_cue(seed: int, step: int, image_size: int) -> np.ndarray:
         for _ in range(step):
             env.step(expert.act())
         out.append(expert.act())
-    env.close()
     return np.stack(out)
 
 
@@ -89,14 +87,15 @@ def main() -> None:
         record_dataset(RecordConfig(repo_id="local/cue_choice", root=root, task="CueRecall", episodes=args.episodes,
                                     image_size=args.image_size, seed=args.seed))
         ds = LeRobotDataset("local/cue_choice", root=root)
-        release = gym.make(env_id("so101", "CueRecall")).unwrapped.task_spec.release_step
+        env = gym.make(env_id("so101", "CueRecall"), image_size=args.image_size, cameras=("top",))
+        release = env.unwrapped.task_spec.release_step
         starts = [ds.meta.episodes[ep]["dataset_from_index"] for ep in range(args.episodes)]
         rows, refs, cues, step = [], None, None, None
         for ckpt in args.checkpoints:
             acts, at = policy_plans(ckpt, ds, release)
             if at != step:  # references for the step this checkpoint's chunk reaches
                 step = at
-                refs = [expert_actions_per_cue(args.seed + ep, step, args.image_size) for ep in range(args.episodes)]
+                refs = [expert_actions_per_cue(env, args.seed + ep, step) for ep in range(args.episodes)]
                 recorded = [ds[int(starts[ep]) + step]["action"].numpy() for ep in range(args.episodes)]
                 # the cue each recorded episode used: the reference that reproduces its action
                 cues = [int(np.argmin(np.abs(r - a).sum(1))) for r, a in zip(refs, recorded, strict=True)]

@@ -26,7 +26,7 @@ STATE_FILE = "demo_state.json"
 EVAL_SEED = 100_000  # held out: demonstrations use seeds 0, 1, 2, ...
 MIN_FREE_MB = 2_000
 
-# Seconds measured on the reference machine (2 cores; a 1200-step run took 27 min 6 s), for the plan and estimates.
+# Seconds measured on the reference machine (2 cores; the 800-step default took 23 min 58 s), for plan and estimates.
 RECORD_S_PER_EPISODE = {"CueRecall": 1.5, "PickPlace": 2.0}
 STEP_S = {"smolmem": 0.67, "memory_off": 0.51}
 WORLD_MODEL_STEP_S = 0.45

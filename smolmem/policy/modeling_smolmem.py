@@ -258,14 +258,10 @@ class SmolMemPolicy(PreTrainedPolicy):
             self._warned_no_frame_index = True
         return None
 
-    def _cached_prefix(self, batch: dict[str, Tensor], inputs) -> PrefixEncoding | None:
+    def _cached_prefix(self, keys: list[int], inputs) -> PrefixEncoding:
         """With a frozen connector: whole prefix encodings (B*G frames) from the RAM cache, computing missing ones."""
         images, cam_mask, state, lang_ids, lang_mask = inputs
-        b, g = images.shape[:2]
-        keys = frame_keys(batch.get("index"), self._frame_index(batch), self.config.group_offsets, b) \
-            if self.config.cache_vision_features else None
-        if keys is None:
-            return None
+        g = images.shape[1]
 
         def compute(todo: list[int]) -> list[tuple]:
             rows = torch.tensor(todo, device=images.device)
@@ -276,13 +272,8 @@ class SmolMemPolicy(PreTrainedPolicy):
 
         return unpack_prefix(self._prefix_cache.lookup(keys, compute), self.model.backbone.lm_dtype)
 
-    def _cached_features(self, batch: dict[str, Tensor], images: Tensor) -> Tensor | None:
+    def _cached_features(self, keys: list[int], images: Tensor) -> Tensor:
         """Vision features (B*G, C, 64, F) from the RAM cache, computing and storing the frames it lacks."""
-        b = images.shape[0]
-        keys = frame_keys(batch.get("index"), self._frame_index(batch), self.config.group_offsets, b) \
-            if self.config.cache_vision_features else None
-        if keys is None:
-            return None
 
         def compute(todo: list[int]) -> list[Tensor]:
             bb = self.model.backbone
@@ -313,11 +304,13 @@ class SmolMemPolicy(PreTrainedPolicy):
         state_pad = batch.get(f"{OBS_STATE}_is_pad")
         frame_valid = ~state_pad.bool() if state_pad is not None else torch.ones(b, g, dtype=torch.bool,
                                                                                   device=images.device)
-        enc = self._cached_prefix(batch, inputs) if self.config.freeze_connector else None
-        if enc is None:
-            features = self._cached_features(batch, images)
-            enc = self._encode_frames(images, cam_mask, state, lang_ids, lang_mask, features)
         frame_index = self._frame_index(batch)
+        keys = frame_keys(batch.get("index"), frame_index, offsets, b) if self.config.cache_vision_features else None
+        if keys is not None and self.config.freeze_connector:
+            enc = self._cached_prefix(keys, inputs)
+        else:
+            features = self._cached_features(keys, images) if keys is not None else None
+            enc = self._encode_frames(images, cam_mask, state, lang_ids, lang_mask, features)
         now = torch.zeros(b, device=images.device) if frame_index is None else frame_index.reshape(b).float()
         actions, action_pad = batch[ACTION], batch.get(f"{ACTION}_is_pad")
         if actions.shape[-1] != self.action_dim:
