@@ -21,19 +21,7 @@ from pathlib import Path
 import torch
 
 from smolmem.policy.modeling_smolmem import SmolMemPolicy
-from smolmem.policy.report import policy_config
-
-
-def batch_for(policy, b: int):
-    cfg = policy.config
-    g, n = len(cfg.group_offsets), len(cfg.action_delta_indices)
-    batch = {k: torch.rand(b, g, 3, 256, 256) for k in policy.camera_keys}
-    batch |= {"observation.state": torch.randn(b, g, 6), "action": torch.randn(b, n, 6),
-              "action_is_pad": torch.zeros(b, n, dtype=torch.bool), "frame_index": torch.full((b,), 100),
-              "index": torch.arange(b) * 1000 + 100,
-              "observation.language.tokens": torch.randint(3, 1000, (b, 12)),
-              "observation.language.attention_mask": torch.ones(b, 12, dtype=torch.bool)}
-    return batch
+from smolmem.policy.report import policy_config, training_batch
 
 
 def main() -> None:
@@ -51,7 +39,7 @@ def main() -> None:
     policy = SmolMemPolicy(policy_config(args.backbone, memory_group_size=args.group, vlm_layers=args.vlm_layers,
                                          cache_vision_features=args.cache)).train()
     opt = torch.optim.AdamW(policy.get_optim_params(), lr=1e-4)
-    batch = batch_for(policy, args.batch)
+    batch = training_batch(policy, args.batch)
     rows = []
     for precision in ("fp32", "bf16"):
         amp = torch.autocast("cpu", dtype=torch.bfloat16) if precision == "bf16" else contextlib.nullcontext()

@@ -4,7 +4,8 @@
 #   recipes/smolvlm2_gpu.sh you/so101_cuerecall [DATASET_ROOT]
 #
 # Downloads HuggingFaceTB/SmolVLM2-500M-Video-Instruct from the Hub on first use. Batch 8, groups of 8
-# frames (memory), the `smolvlm2-gpu` preset. Peak GPU memory at batch 8: see docs/policy.md.
+# frames (memory), the `smolvlm2-gpu` preset (state projection frozen): ~6.6 GiB peak at batch 8, estimated
+# by benchmarks/gpu_train_memory.py without a GPU (docs/policy.md); --policy.freeze_connector=false needs ~10.5.
 set -euo pipefail
 REPO_ID=${1:?dataset repo id}
 ROOT=${2:-}

@@ -55,6 +55,21 @@ def example_batch(policy, words: int = 11) -> dict[str, torch.Tensor]:
     return batch
 
 
+def training_batch(policy, batch_size: int, words: int = 12) -> dict[str, torch.Tensor]:
+    """A random training batch shaped as LeRobot's data-loader gives it (memory groups, action chunk, indices)."""
+    from lerobot.utils.constants import OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS
+
+    cfg, b = policy.config, batch_size
+    g, n, size = len(cfg.group_offsets), len(cfg.action_delta_indices), cfg.image_size
+    batch = {k: torch.rand(b, g, 3, size, size) for k in policy.camera_keys}
+    batch |= {"observation.state": torch.randn(b, g, policy.state_dim), "action": torch.randn(b, n, policy.action_dim),
+              "action_is_pad": torch.zeros(b, n, dtype=torch.bool), "frame_index": torch.full((b,), 100),
+              "index": torch.arange(b) * 1000 + 100,
+              OBS_LANGUAGE_TOKENS: torch.randint(3, 1000, (b, words)),
+              OBS_LANGUAGE_ATTENTION_MASK: torch.ones(b, words, dtype=torch.bool)}
+    return batch
+
+
 def part_of(name: str) -> str:
     for part, prefixes in PARTS.items():
         if name.startswith(prefixes):

@@ -16,10 +16,13 @@ PRESETS: dict[str, list[str]] = {
         "--policy.use_amp=true", "--policy.inference_dtype=bfloat16", "--policy.optimizer_lr=4e-4",
         "--policy.scheduler_decay_lr=4e-5", "--num_workers=1",
     ],
-    # The full-size backbone on one consumer GPU: SmolVLM2-500M frozen, 16 of 32 layers, 512 px, bf16 autocast.
+    # The full-size backbone on one consumer GPU: SmolVLM2-500M frozen, 16 of 32 layers, 512 px, bf16 autocast,
+    # state projection frozen too, so no gradient flows back through the frozen language model and its
+    # activations are not kept: ~6.6 GiB instead of ~10.5 GiB at batch 8 x group 8
+    # (benchmarks/gpu_train_memory.py; docs/policy.md). On a 12 GB+ card --policy.freeze_connector=false trains it.
     "smolvlm2-gpu": [
-        "--policy.backbone=smolvlm2", "--policy.image_size=512", "--policy.use_amp=true", "--batch_size=8",
-        "--num_workers=4",
+        "--policy.backbone=smolvlm2", "--policy.image_size=512", "--policy.use_amp=true",
+        "--policy.freeze_connector=true", "--batch_size=8", "--num_workers=4",
     ],
 }
 
