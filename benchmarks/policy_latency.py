@@ -131,7 +131,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--vlm-arch", default="../shared/bench/smolvlm2-500m-arch",
                    help="folder with SmolVLM2-500M's config.json and processor/tokenizer files")
-    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--repeats", type=int, default=7)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--rows", default=",".join(r[0] for r in ROWS), help="comma-separated subset of rows")
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/policy_latency.json"))
@@ -155,7 +155,7 @@ def main() -> None:
         print(json.dumps(results[-1]), flush=True)
     base = {r["precision"]: r for r in results if r.get("policy") == "smolvla" and "chunk_s" in r}
     print(f"\n{'row':18s} {'chunk s':>8s} {'x SmolVLA':>9s} {'write s':>8s} {'after-write s':>13s} "
-          f"{'mem-off s':>9s} {'RSS MB':>7s} {'RSS x':>6s}")
+          f"{'mem-off s':>9s} {'mem+WM %':>8s} {'RSS MB':>7s} {'RSS x':>6s}")
     for r in results:
         if "chunk_s" not in r:
             print(f"{r['name']:18s} failed: {r.get('error')}")
@@ -164,9 +164,13 @@ def main() -> None:
         ratio = r["chunk_s"] / ref["chunk_s"] if ref else float("nan")
         rss = r["peak_rss_mb"] / ref["peak_rss_mb"] if ref else float("nan")
         r["chunk_ratio_vs_smolvla"], r["rss_ratio_vs_smolvla"] = round(ratio, 3), round(rss, 3)
+        # what retrieval, consolidation and imagination add to a chunk (goal <= 10%)
+        extra = 100 * (r["chunk_s"] / r["chunk_memory_off_s"] - 1) if "chunk_memory_off_s" in r else float("nan")
+        if "chunk_memory_off_s" in r:
+            r["memory_world_model_overhead_pc"] = round(extra, 1)
         print(f"{r['name']:18s} {r['chunk_s']:8.2f} {ratio:9.2f} {r.get('memory_write_s', float('nan')):8.2f} "
               f"{r.get('chunk_after_write_s', float('nan')):13.2f} {r.get('chunk_memory_off_s', float('nan')):9.2f} "
-              f"{r['peak_rss_mb']:7d} {rss:6.2f}")
+              f"{extra:8.1f} {r['peak_rss_mb']:7d} {rss:6.2f}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     meta = {"machine": platform.platform(), "cpus": os.cpu_count(), "threads": args.threads,
             "load_avg": os.getloadavg()}
