@@ -261,6 +261,8 @@ def test_bf16_inference_fast_path_tracks_fp32():
     out = policy.predict_action_chunk(frame_batch(), noise=noise)
     assert out.dtype == torch.float32 and torch.isfinite(out).all()
     assert torch.corrcoef(torch.stack([ref.flatten(), out.flatten()]))[0, 1] > 0.95
+    # memory ran under bf16 autocast, but the bank (exported per robot by a server) stays fp32
+    assert len(policy._bank) == 1 and all(v.dtype == torch.float32 for v in policy._bank.entries.values())
 
 
 def test_wrong_action_dimension_and_newer_checkpoint_format(tmp_path):

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 from collections import deque
+from contextlib import nullcontext
 from pathlib import Path
 
 import torch
@@ -109,8 +110,9 @@ class SmolMemModel(nn.Module):
         if hasattr(self, "cog_memory"):
             cog_fused = self.cog_memory(cog, bank.entries.get("cog"), bank.times, bank.mask("cog"))
         if cfg.memory_on:
-            written = {"per": per_fused if cfg.memory_write_fused else per,
-                       "cog": cog_fused if cfg.memory_write_fused else cog}
+            # the bank stays fp32 also when this runs under the bf16 fast path's autocast
+            written = {"per": (per_fused if cfg.memory_write_fused else per).float(),
+                       "cog": (cog_fused if cfg.memory_write_fused else cog).float()}
             written = {k: v for k, v in written.items() if hasattr(self, f"{k}_memory")}
             masks = {"per": per_mask, "cog": torch.ones(b, 1, dtype=torch.bool, device=per.device)}
             bank = append_and_consolidate(bank, written, t, cfg.memory_capacity, cfg.memory_consolidation,
@@ -372,7 +374,10 @@ class SmolMemPolicy(PreTrainedPolicy):
         images, cam_mask, state, lang_ids, lang_mask = self._inputs(batch)
         enc = self._encode_frames(images[:, -1:], cam_mask, state[:, -1:], lang_ids, lang_mask)
         t = torch.full((enc.cognitive.shape[0],), float(self._step), device=enc.cognitive.device)
-        extra, extra_mask, self._bank = self.model.memory_step(enc, self._bank, t)
+        # bf16 fast path: retrieval, consolidation and imagination under autocast (fp32 weights and bank)
+        fast = torch.autocast(enc.cognitive.device.type, dtype=torch.bfloat16) if self._bf16 else nullcontext()
+        with fast:
+            extra, extra_mask, self._bank = self.model.memory_step(enc, self._bank, t)
         self._observed = (self._step, enc, extra, extra_mask)
 
     @torch.no_grad()
@@ -396,7 +401,8 @@ class SmolMemPolicy(PreTrainedPolicy):
         return self._queue.popleft()
 
     def set_inference_dtype(self, dtype: torch.dtype | str) -> None:
-        """CPU fast path: frozen backbone and action expert in bf16 (keeps memory, world model, projections fp32).
+        """CPU fast path: frozen backbone and action expert in bf16; memory and world model under bf16 autocast
+        (their weights and the bank stay fp32).
 
         For deployment; train in fp32 (or with LeRobot's `--policy.use_amp`)."""
         dtype = getattr(torch, dtype) if isinstance(dtype, str) else dtype
