@@ -44,3 +44,20 @@ def test_fusion_starts_as_an_even_blend():
     fuse = ImaginationFusion(feature_dim=16, dim=8, heads=2)
     out = fuse(torch.randn(2, 5, 8), torch.randn(2, 4, 16))
     assert out.shape == (2, 5, 8) and (fuse.gate.last_gate - 0.5).abs().max() < 0.02
+
+
+def test_seq_first_layers_compute_what_batch_first_layers_compute_and_keep_their_parameter_names():
+    from torch import nn
+
+    from smolmem.policy.world_model import run_seq_first
+
+    torch.manual_seed(0)
+    seq_first = nn.TransformerEncoderLayer(32, 4, 64, dropout=0.0, norm_first=True)
+    batch_first = nn.TransformerEncoderLayer(32, 4, 64, dropout=0.0, norm_first=True, batch_first=True)
+    batch_first.load_state_dict(seq_first.state_dict())  # checkpoints from either layout load into the other
+    x, pad = torch.randn(3, 7, 32), torch.zeros(3, 7, dtype=torch.bool)
+    pad[0, 5:] = True
+    want = batch_first(x, src_key_padding_mask=pad)
+    got = run_seq_first(seq_first, x, pad)
+    assert got.shape == x.shape
+    assert torch.allclose(got[~pad], want[~pad], atol=1e-5)

@@ -25,8 +25,7 @@ class LatentWorldModel(nn.Module):
         self.in_proj = nn.Linear(feature_dim, dim)
         self.action_proj = nn.Linear(action_dim, dim) if action_dim else None
         self.pos = nn.Parameter(torch.randn(num_tokens + (horizon if action_dim else 0), dim) * 0.02)
-        layer = nn.TransformerEncoderLayer(dim, heads, 4 * dim, dropout=0.0, batch_first=True, norm_first=True,
-                                           activation="gelu")
+        layer = nn.TransformerEncoderLayer(dim, heads, 4 * dim, dropout=0.0, norm_first=True, activation="gelu")
         self.blocks = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
         self.norm = nn.LayerNorm(dim)
         self.out_proj = nn.Linear(dim, feature_dim)
@@ -45,8 +44,18 @@ class LatentWorldModel(nn.Module):
             pad = ~token_mask
             if self.action_proj is not None:
                 pad = torch.cat([pad, torch.zeros(pad.shape[0], self.horizon, dtype=torch.bool, device=pad.device)], 1)
-        x = self.blocks(x, src_key_padding_mask=pad)
+        x = run_seq_first(self.blocks, x, pad)
         return self.out_proj(self.norm(x[:, :n]))
+
+
+def run_seq_first(layers: nn.Module, x: Tensor, pad: Tensor | None) -> Tensor:
+    """Run seq-first Transformer encoder layers on a batch-first (B, N, D) tensor.
+
+    With `batch_first=True`, PyTorch's attention transposes its input to a non-contiguous view and its
+    input projection then falls back to a batched matmul that copies the weight once per token (2.5x
+    the whole training step on a CPU); a contiguous seq-first input keeps it one matrix product.
+    """
+    return layers(x.transpose(0, 1).contiguous(), src_key_padding_mask=pad).transpose(0, 1)
 
 
 def distillation_loss(pred: Tensor, target: Tensor, mask: Tensor | None = None, per_sample: bool = False) -> Tensor:
@@ -66,12 +75,12 @@ class ImaginationFusion(nn.Module):
     def __init__(self, feature_dim: int, dim: int, heads: int = 4, fusion: str = "gate"):
         super().__init__()
         self.proj = nn.Linear(feature_dim, dim)
-        self.refine = nn.TransformerEncoderLayer(dim, heads, 2 * dim, dropout=0.0, batch_first=True, norm_first=True)
+        self.refine = nn.TransformerEncoderLayer(dim, heads, 2 * dim, dropout=0.0, norm_first=True)
         self.read = RetrievalBlock(dim, heads)
         self.gate = GateFusion(dim, fusion)
 
     def forward(self, perceptual: Tensor, imagined: Tensor, imagined_mask: Tensor | None = None) -> Tensor:
         pad = None if imagined_mask is None else ~imagined_mask
-        refined = self.refine(self.proj(imagined), src_key_padding_mask=pad)
+        refined = run_seq_first(self.refine, self.proj(imagined), pad)
         read = self.read(perceptual, refined, refined, imagined_mask)
         return self.gate(perceptual, read)
