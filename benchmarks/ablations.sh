@@ -4,8 +4,8 @@
 #   benchmarks/ablations.sh outputs/demo/<date> [VARIANTS] [CONVEYOR_VARIANTS]
 #       VARIANTS           trained on the demo's dataset, evaluated on CueRecall and PickPlace
 #                          (default "smolmem_wm fifo add act")
-#       CONVEYOR_VARIANTS  trained on a Conveyor dataset recorded here with the demo's protocol (30 expert
-#                          episodes, seeds 0..29), evaluated on Conveyor (default "smolmem memory_off smolmem_wm";
+#       CONVEYOR_VARIANTS  trained on a Conveyor dataset recorded here with the demo's protocol (as many expert
+#                          episodes as the demo's PickPlace, seeds 0, 1, ...), evaluated on Conveyor (default "smolmem memory_off smolmem_wm";
 #                          "" skips the row)
 #
 # smolmem / memory_off: as the demo trains them; smolmem_wm: memory + world model (stage 1, 100 steps, then
@@ -21,7 +21,8 @@ OUT=${OUT:-$DEMO/ablations}
 plan() { "$BIN/python" -c "import json;print(json.load(open('$DEMO/demo_state.json'))['plan']['$1'])"; }
 STEPS=$(plan steps)
 EVAL_EPISODES=$(plan eval_episodes)
-EPISODES=$(plan episodes_per_task)
+# Conveyor gets as many demonstrations as the demo's PickPlace (older demos: episodes_per_task)
+EPISODES=$("$BIN/python" -c "import json;p=json.load(open('$DEMO/demo_state.json'))['plan'];print(p.get('episodes_per_task') or p['episodes']['PickPlace'])")
 BATCH=$(plan batch_size)
 GROUP=$(plan group_size)
 PRESET=$("$BIN/python" -c "from smolmem.training.presets import PRESETS; print(' '.join(PRESETS['nano-cpu']))")

@@ -159,3 +159,36 @@ def test_multi_task_dataset_takes_turns_and_resumes(tmp_path):
     cfg.episodes, cfg.resume = 3, True
     ds = record_dataset(cfg)
     assert ds.meta.total_episodes == 3 and "spot" in ds[ds.meta.episodes[2]["dataset_from_index"]]["task"]
+
+
+def test_cue_cycled_layouts_cue_every_spot_once_and_weighted_turns_resume(tmp_path):
+    import numpy as np
+
+    from smolmem.sim.record import RecordConfig, record_dataset
+
+    root = tmp_path / "cycled"
+    cfg = RecordConfig(repo_id="local/cycled", root=root, task="CueRecall:3,PickPlace", episodes=2, image_size=64,
+                       cameras=("top",), cue_cycle=True)
+    assert cfg.turns == ["CueRecall", "CueRecall", "CueRecall", "PickPlace"] and cfg.tasks == ["CueRecall", "PickPlace"]
+    record_dataset(cfg)
+    cfg.episodes, cfg.resume = 4, True  # a resume continues the cycle (cue 2 of layout 0), then PickPlace
+    ds = record_dataset(cfg)
+    eps = [ds.meta.episodes[i] for i in range(4)]
+    firsts = [ds[e["dataset_from_index"]] for e in eps]
+    assert all("spot" in f["task"] for f in firsts[:3]) and ("cube" in firsts[3]["task"] or "block" in firsts[3]["task"])
+    assert len({f["task"] for f in firsts[:3]}) == 1  # one layout: the same instruction draw
+    lasts = [ds[e["dataset_to_index"] - 1]["action"].numpy() for e in eps[:3]]
+    assert min(np.abs(a - b).max() for i, a in enumerate(lasts) for b in lasts[i + 1:]) > 5  # three different spots
+    # after the cue the three episodes look the same; during it they do not
+    img = [[ds[e["dataset_from_index"] + t]["observation.images.top"] for e in eps[:3]] for t in (2, 40)]
+    assert float((img[1][0] - img[1][1]).abs().mean()) < 0.5 * float((img[0][0] - img[0][1]).abs().mean())
+
+
+def test_a_bad_task_weight_is_a_clear_error(tmp_path):
+    import pytest
+
+    from smolmem.errors import SmolMemError
+    from smolmem.sim.record import RecordConfig
+
+    with pytest.raises(SmolMemError, match="positive whole number"):
+        _ = RecordConfig(repo_id="local/x", root=tmp_path / "x", task="CueRecall:0").turns

@@ -26,6 +26,9 @@ def add_parser(sub) -> None:
     rec.add_argument("--resume", action="store_true", help="add episodes to an existing dataset at --root")
     rec.add_argument("--commit-every", type=int, default=10,
                      help="episodes between commits to disk (default 10; Ctrl-C always keeps finished episodes)")
+    rec.add_argument("--cue-cycle", action="store_true",
+                     help="CueRecall: record each layout K times, cueing each spot once, so only the cue tells the "
+                          "target (layouts use seeds SEED, SEED+1, ...)")
     rec.add_argument("--push", action="store_true", help="push the dataset to the Hugging Face Hub when done")
     rec.add_argument("--private", action="store_true", help="with --push: create a private dataset repo")
     rec.set_defaults(func=cmd_record)
@@ -52,7 +55,8 @@ def _add_twin_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", default="so101", help="so101 or so100 (default so101)")
     p.add_argument("--task", default="CueRecall",
                    help="PickPlace, CueRecall or Conveyor (default CueRecall); record: several, comma-separated, "
-                        "take turns episode by episode in one multi-task dataset")
+                        "take turns episode by episode in one multi-task dataset; TASK:N gives a task N turns "
+                        "per round (CueRecall:3,PickPlace)")
     p.add_argument("--image-size", type=int, default=128, help="camera resolution, square (default 128; 256 ok)")
     p.add_argument("--cameras", default="top,wrist", help="comma-separated cameras (default top,wrist)")
     p.add_argument("--no-randomization", action="store_true", help="switch domain randomisation off")
@@ -100,7 +104,7 @@ def _validate_twin(args) -> None:
     from smolmem.sim.tasks import TASKS
 
     get_arm(args.robot)
-    tasks = [t.strip() for t in args.task.split(",")]
+    tasks = [t.split(":")[0].strip() for t in args.task.split(",")]
     unknown = [t for t in tasks if t not in TASKS]
     if unknown or not tasks:
         raise SmolMemError(f"unknown task(s) {unknown or args.task!r}: choose from {', '.join(TASKS)} "
@@ -129,7 +133,7 @@ def cmd_record(args) -> int:
         repo_id=args.repo_id, root=root, robot=args.robot, task=args.task, episodes=args.episodes,
         image_size=args.image_size, cameras=_cameras(args), seed=args.seed,
         domain_randomization=not args.no_randomization, resume=args.resume, task_kwargs=_task_kwargs(args),
-        commit_every=max(1, args.commit_every),
+        commit_every=max(1, args.commit_every), cue_cycle=args.cue_cycle,
     )
     bar = tqdm(total=args.episodes, desc=f"recording {args.robot} {args.task}", unit="ep")
     skipped = 0

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import shutil
 import tempfile
 import time
@@ -26,12 +27,13 @@ STATE_FILE = "demo_state.json"
 EVAL_SEED = 100_000  # held out: demonstrations use seeds 0, 1, 2, ...
 MIN_FREE_MB = 2_000
 
-# Seconds measured on the reference machine (2 cores; the 800-step default took 23 min 58 s), for plan and estimates.
-RECORD_S_PER_EPISODE = {"CueRecall": 1.5, "PickPlace": 2.0}
-STEP_S = {"smolmem": 0.67, "memory_off": 0.51}
+# Seconds measured on the reference machine (2 cores, nothing else running; the default plan took 25 min 22 s),
+# for the plan and its estimates.
+RECORD_S_PER_EPISODE = {"CueRecall": 1.8, "PickPlace": 2.3}
+STEP_S = {"smolmem": 0.86, "memory_off": 0.72}
 WORLD_MODEL_STEP_S = 0.45
 WORLD_MODEL_SLOWDOWN = 1.6
-EVAL_S_PER_EPISODE = {"CueRecall": 1.5, "PickPlace": 2.3}
+EVAL_S_PER_EPISODE = {"CueRecall": 1.8, "PickPlace": 2.7}
 OVERHEAD_S = 20  # report, plots, video concatenation
 
 BASE_ARGS = ["--policy.type=smolmem", "--policy.device=cpu", "--policy.push_to_hub=false"]
@@ -44,8 +46,12 @@ class DemoPlan:
 
     output: Path
     tasks: tuple[str, ...] = ("CueRecall", "PickPlace")
-    episodes_per_task: int = 30
-    steps: int = 800
+    # CueRecall gets three times PickPlace's demonstrations, recorded cue-cycled: each layout once per spot
+    # (25 layouts x K=3 cues), so that only the cue tells the target. With 30 layouts drawn at random the
+    # policy fits them by memorising layouts, and memory on and off both stay near chance (docs/results.md).
+    episodes: dict[str, int] = field(default_factory=lambda: {"CueRecall": 75, "PickPlace": 25})
+    cue_cycle: bool = True
+    steps: int = 750
     # The world model's imagination costs ~60% more per policy step on a 2-core CPU (it and the perceptual
     # memory each run on 128 tokens), which does not fit the default 25 minutes: on with --world-model.
     world_model: bool = False
@@ -59,8 +65,13 @@ class DemoPlan:
     quick: bool = False
     variants: list[str] = field(default_factory=lambda: list(VARIANTS))
 
+    def record_task(self) -> str:
+        """RecordConfig's task string: the tasks' turns in the ratio of their episode counts."""
+        g = math.gcd(*(self.episodes[t] for t in self.tasks))
+        return ",".join(f"{t}:{self.episodes[t] // g}" for t in self.tasks)
+
     def estimate_s(self) -> dict[str, float]:
-        record = sum(RECORD_S_PER_EPISODE[t] * self.episodes_per_task for t in self.tasks)
+        record = sum(RECORD_S_PER_EPISODE[t] * self.episodes[t] for t in self.tasks)
         train = {v: STEP_S[v] * self.steps for v in self.variants}
         evals = sum(EVAL_S_PER_EPISODE[t] * self.eval_episodes for t in self.tasks) * len(self.variants)
         wm = WORLD_MODEL_STEP_S * self.world_model_steps if self.world_model else 0.0
@@ -74,7 +85,8 @@ def plan_for(output: Path, budget_minutes: float | None = None, quick: bool = Fa
              world_model: bool = False) -> DemoPlan:
     """The default plan (~25 min here), a few-minute smoke run (`quick`), or one scaled to a budget."""
     if quick:
-        return DemoPlan(output=output, episodes_per_task=2, steps=8, world_model=world_model, world_model_steps=4,
+        return DemoPlan(output=output, episodes={"CueRecall": 3, "PickPlace": 1}, steps=8, world_model=world_model,
+                        world_model_steps=4,
                         batch_size=2, eval_episodes=2, eval_workers=2, quick=True)
     plan = DemoPlan(output=output, world_model=world_model)
     if budget_minutes is None:
@@ -84,7 +96,8 @@ def plan_for(output: Path, budget_minutes: float | None = None, quick: bool = Fa
                            "or --quick for a smoke test")
     scale = budget_minutes / 25
     plan.budget_minutes = budget_minutes
-    plan.episodes_per_task = max(10, min(100, round(30 * scale ** 0.5)))
+    layouts = max(4, min(100, round(25 * scale ** 0.5)))
+    plan.episodes = {"CueRecall": 3 * layouts, "PickPlace": layouts}
     plan.eval_episodes = max(10, min(100, round(30 * scale ** 0.5)))
     fixed = sum(v for k, v in plan.estimate_s().items() if not k.startswith("train"))
     per_step = sum(STEP_S[v] for v in plan.variants) * (WORLD_MODEL_SLOWDOWN if world_model else 1.0)
@@ -142,10 +155,10 @@ class Demo:
         if self.done("record"):
             return
         root = self.out / "dataset"
-        total = self.plan.episodes_per_task * len(self.plan.tasks)
+        total = sum(self.plan.episodes[t] for t in self.plan.tasks)
         bar = tqdm(total=total, desc="1/4 recording " + "+".join(self.plan.tasks), unit="ep")
-        cfg = RecordConfig(repo_id=REPO_ID, root=root, task=",".join(self.plan.tasks), episodes=total,
-                           resume=(root / "meta" / "info.json").is_file())
+        cfg = RecordConfig(repo_id=REPO_ID, root=root, task=self.plan.record_task(), episodes=total,
+                           cue_cycle=self.plan.cue_cycle, resume=(root / "meta" / "info.json").is_file())
         try:
             ds = record_dataset(cfg, progress=lambda done, _t, _k: bar.update(done - bar.n))
         finally:

@@ -72,6 +72,16 @@ def concat_videos(paths: list[Path], out: Path) -> Path | None:
     return write_mp4(frames(), out) if paths else None
 
 
+def demonstrations(plan) -> str:
+    """"75 CueRecall (25 layouts x 3 cues) + 25 PickPlace demonstrations" for a plan."""
+    parts = []
+    for task in plan.tasks:
+        n = plan.episodes[task]
+        cycled = f" ({n // CUE_SPOTS} layouts × {CUE_SPOTS} cues)" if task == "CueRecall" and plan.cue_cycle else ""
+        parts.append(f"{n} {task}{cycled}")
+    return " + ".join(parts) + " demonstrations"
+
+
 def write_report(out: Path, state: dict, plan) -> Path:
     out = Path(out)
     results = collect_results(out, state)
@@ -90,7 +100,7 @@ def write_report(out: Path, state: dict, plan) -> Path:
     tmp.replace(out / "results.json")
 
     lines = ["# smolmem demo report", "",
-             f"Hardware: {results['hardware']}. Plan: {plan.episodes_per_task} demonstrations per task, "
+             f"Hardware: {results['hardware']}. Plan: {demonstrations(plan)}, "
              f"{plan.steps} training steps per variant (batch {plan.batch_size}, memory groups of {plan.group_size}), "
              f"{plan.eval_episodes} evaluation episodes per task on held-out seeds"
              + (" — **quick smoke run, numbers mean nothing**" if plan.quick else "") + ".", "",

@@ -42,7 +42,9 @@ class RecordConfig:
     repo_id: str
     root: Path
     robot: str = "so101"
-    task: str = "CueRecall"  # or several, comma-separated ("CueRecall,PickPlace"): kept episodes take turns
+    # One task or several, comma-separated ("CueRecall,PickPlace"): kept episodes take turns; "CueRecall:3"
+    # gives a task 3 turns in each round.
+    task: str = "CueRecall"
     episodes: int = 10
     image_size: int = 128
     cameras: tuple[str, ...] = ("top", "wrist")
@@ -54,10 +56,26 @@ class RecordConfig:
     # episode; a hard kill (power loss, SIGKILL) can lose at most the episodes since the last commit.
     commit_every: int = 10
     task_kwargs: dict | None = None  # CueRecall's num_spots/cue_steps/delay_steps (ignored by other tasks)
+    # CueRecall episodes come in groups of K that share one layout and cue each of its K spots once, so the
+    # layout tells nothing about the target: only the cue does (a policy cannot fit them by memorising layouts).
+    cue_cycle: bool = False
+
+    @property
+    def turns(self) -> list[str]:
+        """The task of each kept episode in one round of turns."""
+        out = []
+        for item in (t.strip() for t in self.task.split(",")):
+            if not item:
+                continue
+            name, _, weight = item.partition(":")
+            if weight and not (weight.isdigit() and int(weight) > 0):
+                raise SmolMemError(f"task weight in {item!r} must be a positive whole number, e.g. CueRecall:3")
+            out += [name.strip()] * (int(weight) if weight else 1)
+        return out
 
     @property
     def tasks(self) -> list[str]:
-        return [t.strip() for t in self.task.split(",") if t.strip()]
+        return list(dict.fromkeys(self.turns))
 
 
 def dataset_features(image_size: int, cameras: tuple[str, ...]) -> dict:
@@ -98,9 +116,10 @@ def record_dataset(cfg: RecordConfig, progress: Callable[[int, int, bool], None]
     arm = get_arm(cfg.robot)
     root = Path(cfg.root)
     check_output_root(root, cfg.resume)
-    envs = [gym.make(env_id(arm.name, task), image_size=cfg.image_size, cameras=cfg.cameras,
-                     domain_randomization=cfg.domain_randomization,
-                     **((cfg.task_kwargs or {}) if task == "CueRecall" else {})) for task in cfg.tasks]
+    envs = {task: gym.make(env_id(arm.name, task), image_size=cfg.image_size, cameras=cfg.cameras,
+                           domain_randomization=cfg.domain_randomization,
+                           **((cfg.task_kwargs or {}) if task == "CueRecall" else {})) for task in cfg.tasks}
+    turns = cfg.turns
     features = dataset_features(cfg.image_size, cfg.cameras)
     done = 0
     attempt = 0
@@ -123,11 +142,19 @@ def record_dataset(cfg: RecordConfig, progress: Callable[[int, int, bool], None]
 
     try:
         while done < cfg.episodes:
-            env = envs[done % len(envs)]  # a function of the kept episodes, so a resume continues the turns
-            frames, success = _run_episode(env, cfg.seed + attempt)
-            attempt += 1
+            task = turns[done % len(turns)]  # a function of the kept episodes, so a resume continues the turns
+            if cfg.cue_cycle and task == "CueRecall":
+                seed, options = _cue_cycle_episode(cfg, turns, done, envs[task].unwrapped.task_spec.num_spots)
+                frames, success = _run_episode(envs[task], seed, options)
+                if not success:
+                    raise SmolMemError(f"the CueRecall expert failed on seed {seed} with {options}; a cue-cycled "
+                                       "dataset cannot skip it: record without cue cycling")
+            else:
+                seed, options = cfg.seed + attempt, None
+                frames, success = _run_episode(envs[task], seed)
+                attempt += 1
             if not success and not cfg.keep_failures:
-                logger.warning("expert failed on seed %d; episode skipped", cfg.seed + attempt - 1)
+                logger.warning("expert failed on seed %d; episode skipped", seed)
                 if progress:
                     progress(done, cfg.episodes, False)
                 continue
@@ -147,7 +174,7 @@ def record_dataset(cfg: RecordConfig, progress: Callable[[int, int, bool], None]
             if progress:
                 progress(done, cfg.episodes, True)
     finally:
-        for env in envs:
+        for env in envs.values():
             env.close()
         if ds is not None:  # interrupted or failed: keep every episode saved so far
             with _interrupts_deferred():
@@ -173,7 +200,13 @@ def _interrupts_deferred():
         raise KeyboardInterrupt
 
 
-def _run_episode(env: gym.Env, seed: int) -> tuple[list[dict], bool]:
+def _cue_cycle_episode(cfg: RecordConfig, turns: list[str], done: int, num_spots: int) -> tuple[int, dict]:
+    """Seed and cue of the next cue-cycled CueRecall episode, from how many CueRecall episodes are kept."""
+    kept = sum(1 for i in range(done) if turns[i % len(turns)] == "CueRecall")
+    return cfg.seed + kept // num_spots, {"cue_index": kept % num_spots}
+
+
+def _run_episode(env: gym.Env, seed: int, options: dict | None = None) -> tuple[list[dict], bool]:
     """One expert episode as LeRobot frames (observation before each action, the action, the instruction)."""
     frames: list[dict] = []
 
@@ -182,13 +215,14 @@ def _run_episode(env: gym.Env, seed: int) -> tuple[list[dict], bool]:
         frame.update({f"observation.images.{cam}": img for cam, img in obs["pixels"].items()})
         frames.append(frame)
 
-    return frames, run_expert_episode(env, seed, on_step=keep)
+    return frames, run_expert_episode(env, seed, options=options, on_step=keep)
 
 
 def _write_record_state(root: Path, cfg: RecordConfig, next_seed_offset: int) -> None:
     """Remember how the dataset was made and how many seeds were consumed, so a resume continues them."""
     state = {"robot": cfg.robot, "task": cfg.task, "seed": cfg.seed, "next_seed_offset": next_seed_offset,
-             "domain_randomization": cfg.domain_randomization, "task_kwargs": cfg.task_kwargs or {}}
+             "domain_randomization": cfg.domain_randomization, "task_kwargs": cfg.task_kwargs or {},
+             "cue_cycle": cfg.cue_cycle}
     path = root / RECORD_STATE
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(state, indent=2))
