@@ -361,3 +361,25 @@ def test_frozen_connector_caches_whole_prefixes_and_keeps_the_loss(monkeypatch):
     other["index"] = torch.tensor([110, 600])  # one cached (longer prefix), one new
     loss, _ = policy.forward(other)
     assert torch.isfinite(loss)
+
+
+def test_frozen_world_model_tokens_are_cached_with_the_prefix_and_keep_the_loss(monkeypatch):
+    policy = make_policy(cache_vision_features=True, freeze_connector=True, use_world_model=True)
+    batch = train_batch(policy)
+    batch["index"] = torch.tensor([110, 220])
+    calls = []
+    original = policy.model.world_model.forward
+    monkeypatch.setattr(policy.model.world_model, "forward", lambda *a, **k: calls.append(1) or original(*a, **k))
+    torch.manual_seed(1)
+    first, _ = policy.forward(batch)
+    assert len(calls) == 1  # one pass over the 6 new frames, none per memory step
+    torch.manual_seed(1)
+    second, _ = policy.forward(batch)
+    assert len(calls) == 1  # cached: the world model did not run again
+    torch.testing.assert_close(first, second, atol=2e-2, rtol=0)
+    second.backward()
+    assert policy.model.imagination.proj.weight.grad is not None  # the fusion still learns
+    uncached = make_policy(freeze_connector=True, use_world_model=True)
+    uncached.load_state_dict(policy.state_dict())
+    torch.manual_seed(1)
+    torch.testing.assert_close(uncached.forward(batch)[0], first, atol=2e-2, rtol=0)

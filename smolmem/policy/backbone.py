@@ -34,6 +34,7 @@ class PrefixEncoding:
     visual_features: Tensor  # (B, C, 64, feature_dim): frozen vision features (world-model targets)
     camera_mask: Tensor  # (B, C) True where the camera was present
     cognitive: Tensor  # (B, hidden)
+    imagined: Tensor | None = None  # (B, C*64, feature_dim): the frozen world model's tokens, when cached
 
 
 class Backbone(nn.Module, abc.ABC):

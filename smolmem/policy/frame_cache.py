@@ -2,7 +2,8 @@
 
 Two granularities share one mechanism: the vision tower's features (valid whenever the images are not
 augmented) and, with a frozen connector, the whole prefix encoding (every kept LM layer's K/V, the
-visual features, the cognitive token), which removes the language model from the training step.
+visual features, the cognitive token, and the frozen world model's imagined tokens), which removes the
+language model and the world model from the training step.
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ def pack_prefix(enc: PrefixEncoding) -> list[tuple]:
         n = int(enc.prefix_mask[j].nonzero().max()) + 1
         items.append(([(k[j, :, :n].to(torch.bfloat16), v[j, :, :n].to(torch.bfloat16)) for k, v in enc.layer_kv],
                       enc.prefix_mask[j, :n], enc.visual_features[j].to(torch.bfloat16), enc.camera_mask[j],
-                      enc.cognitive[j]))
+                      enc.cognitive[j], None if enc.imagined is None else enc.imagined[j].to(torch.bfloat16)))
     return items
 
 
@@ -68,5 +69,6 @@ def unpack_prefix(items: list[tuple], dtype: torch.dtype) -> PrefixEncoding:
     layer_kv = [(torch.stack([pad(it[0][layer][0]) for it in items]).to(dtype),
                  torch.stack([pad(it[0][layer][1]) for it in items]).to(dtype)) for layer in range(len(items[0][0]))]
     mask = torch.stack([F.pad(it[1], (0, length - it[1].shape[0])) for it in items])
+    imagined = None if items[0][5] is None else torch.stack([it[5] for it in items]).float()
     return PrefixEncoding(layer_kv, mask, torch.stack([it[2] for it in items]).float(),
-                          torch.stack([it[3] for it in items]), torch.stack([it[4] for it in items]).float())
+                          torch.stack([it[3] for it in items]), torch.stack([it[4] for it in items]).float(), imagined)

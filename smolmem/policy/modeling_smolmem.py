@@ -54,7 +54,8 @@ def expert_intermediate_size(width: int, multiple: int = 256) -> int:
 
 def _select(enc: PrefixEncoding, idx: Tensor) -> PrefixEncoding:
     return PrefixEncoding([(k[idx], v[idx]) for k, v in enc.layer_kv], enc.prefix_mask[idx], enc.visual_features[idx],
-                          enc.camera_mask[idx], enc.cognitive[idx])
+                          enc.camera_mask[idx], enc.cognitive[idx],
+                          None if enc.imagined is None else enc.imagined[idx])
 
 
 class SmolMemModel(nn.Module):
@@ -118,12 +119,18 @@ class SmolMemModel(nn.Module):
             bank = append_and_consolidate(bank, written, t, cfg.memory_capacity, cfg.memory_consolidation,
                                           masks={k: masks[k] for k in written})
         if cfg.use_world_model:
-            with torch.no_grad():
-                imagined = self.world_model(enc.visual_features.flatten(1, 2).float(), token_mask=per_mask)
-            per_fused = self.imagination(per_fused, imagined, per_mask)
+            imagined = enc.imagined if enc.imagined is not None else self.imagine(enc)
+            per_fused = self.imagination(per_fused, imagined.float(), per_mask)
         extra = torch.cat([per_fused, cog_fused], dim=1)
         extra_mask = torch.cat([per_mask, torch.ones(b, 1, dtype=torch.bool, device=per.device)], dim=1)
         return extra, extra_mask, bank
+
+    @torch.no_grad()
+    def imagine(self, enc: PrefixEncoding) -> Tensor:
+        """The frozen world model's tokens of the frame `world_model_horizon` steps ahead (B, C*64, feature_dim)."""
+        b = enc.camera_mask.shape[0]
+        per_mask = enc.camera_mask[:, :, None].expand(-1, -1, TOKENS_PER_FRAME).reshape(b, -1)
+        return self.world_model(enc.visual_features.flatten(1, 2).float(), token_mask=per_mask)
 
     def context(self, enc: PrefixEncoding, extra: Tensor | None, extra_mask: Tensor | None):
         return self.expert.build_context(enc.layer_kv, enc.prefix_mask, extra, extra_mask)
@@ -268,9 +275,11 @@ class SmolMemPolicy(PreTrainedPolicy):
         def compute(todo: list[int]) -> list[tuple]:
             rows = torch.tensor(todo, device=images.device)
             with torch.no_grad():
-                return pack_prefix(self.model.encode(images.flatten(0, 1)[rows], cam_mask[rows // g],
-                                                     state.flatten(0, 1)[rows], lang_ids[rows // g],
-                                                     lang_mask[rows // g]))
+                enc = self.model.encode(images.flatten(0, 1)[rows], cam_mask[rows // g], state.flatten(0, 1)[rows],
+                                        lang_ids[rows // g], lang_mask[rows // g])
+                if self.config.use_world_model:  # frozen in the policy stage: its tokens are cached with the prefix
+                    enc.imagined = self.model.imagine(enc)
+                return pack_prefix(enc)
 
         return unpack_prefix(self._prefix_cache.lookup(keys, compute), self.model.backbone.lm_dtype)
 
