@@ -99,3 +99,15 @@ def test_budget_scales_the_plan():
     assert sum(plan_for(Path("x"), budget_minutes=25).estimate_s().values()) <= 26 * 60
     with pytest.raises(SmolMemError, match="too short"):
         plan_for(Path("x"), budget_minutes=2)
+
+
+def test_demo_steps_option_sets_the_plan_and_rejects_nonsense(tmp_path, capsys, monkeypatch):
+    from smolmem.cli.main import main
+    from smolmem.demo import pipeline
+
+    seen = {}
+    monkeypatch.setattr(pipeline.Demo, "run", lambda self: seen.setdefault("steps", self.plan.steps))
+    assert main(["demo", "--steps", "1500", "--output", str(tmp_path / "a")]) == 0
+    assert seen["steps"] == 1500
+    assert main(["demo", "--steps", "0", "--output", str(tmp_path / "b")]) == 2
+    assert "--steps must be at least 1" in capsys.readouterr().err

@@ -17,6 +17,9 @@ def add_parser(sub) -> None:
     p.add_argument("--quick", action="store_true", help="a few-minute smoke run (tiny data and training)")
     p.add_argument("--budget-minutes", type=float, default=None,
                    help="scale data, training and evaluation to about this many minutes (default plan: ~25)")
+    p.add_argument("--steps", type=int, default=None,
+                   help="training steps per variant, keeping the default data (default 750; 1500 takes ~45 min "
+                        "and reached 83%% on CueRecall with memory, docs/results.md)")
     p.add_argument("--world-model", action="store_true",
                    help="also train the world model and use its imagination (~60%% slower policy steps on a CPU)")
     p.set_defaults(func=cmd_demo)
@@ -24,8 +27,13 @@ def add_parser(sub) -> None:
 
 def cmd_demo(args) -> int:
     from smolmem.demo.pipeline import Demo, plan_for
+    from smolmem.errors import SmolMemError
 
     out = args.output or Path("outputs/demo") / dt.date.today().isoformat()
     plan = plan_for(out, budget_minutes=args.budget_minutes, quick=args.quick, world_model=args.world_model)
+    if args.steps is not None:
+        if args.steps < 1:
+            raise SmolMemError(f"--steps must be at least 1 (got {args.steps})")
+        plan.steps = args.steps
     Demo(plan, say=print).run()
     return 0
