@@ -52,8 +52,9 @@ class DemoPlan:
     episodes: dict[str, int] = field(default_factory=lambda: {"CueRecall": 75, "PickPlace": 25})
     cue_cycle: bool = True
     steps: int = 750
-    # The world model's imagination costs ~60% more per policy step on a 2-core CPU (it and the perceptual
-    # memory each run on 128 tokens), which does not fit the default 25 minutes: on with --world-model.
+    # The world model's imagination made policy training ~60% slower on a 2-core CPU (Conveyor: 13.4 against
+    # 8.5 min, measured before its tokens were cached with the prefix), which does not fit the default 25
+    # minutes: on with --world-model.
     world_model: bool = False
     world_model_steps: int = 100
     batch_size: int = 8

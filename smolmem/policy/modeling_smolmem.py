@@ -52,6 +52,11 @@ def expert_intermediate_size(width: int, multiple: int = 256) -> int:
     return multiple * ((size + multiple - 1) // multiple)
 
 
+def perceptual_mask(camera_mask: Tensor) -> Tensor:
+    """(B, C) camera mask -> (B, C*64) mask of the frame's visual tokens."""
+    return camera_mask[:, :, None].expand(-1, -1, TOKENS_PER_FRAME).reshape(camera_mask.shape[0], -1)
+
+
 def _select(enc: PrefixEncoding, idx: Tensor) -> PrefixEncoding:
     return PrefixEncoding([(k[idx], v[idx]) for k, v in enc.layer_kv], enc.prefix_mask[idx], enc.visual_features[idx],
                           enc.camera_mask[idx], enc.cognitive[idx],
@@ -102,7 +107,7 @@ class SmolMemModel(nn.Module):
             return None, None, bank
         cfg = self.config
         b = enc.cognitive.shape[0]
-        per_mask = enc.camera_mask[:, :, None].expand(-1, -1, TOKENS_PER_FRAME).reshape(b, -1)
+        per_mask = perceptual_mask(enc.camera_mask)
         per = self.per_in(enc.visual_features.flatten(1, 2).float())
         cog = self.cog_in(enc.cognitive)[:, None]
         per_fused, cog_fused = per, cog
@@ -128,9 +133,7 @@ class SmolMemModel(nn.Module):
     @torch.no_grad()
     def imagine(self, enc: PrefixEncoding) -> Tensor:
         """The frozen world model's tokens of the frame `world_model_horizon` steps ahead (B, C*64, feature_dim)."""
-        b = enc.camera_mask.shape[0]
-        per_mask = enc.camera_mask[:, :, None].expand(-1, -1, TOKENS_PER_FRAME).reshape(b, -1)
-        return self.world_model(enc.visual_features.flatten(1, 2).float(), token_mask=per_mask)
+        return self.world_model(enc.visual_features.flatten(1, 2).float(), token_mask=perceptual_mask(enc.camera_mask))
 
     def context(self, enc: PrefixEncoding, extra: Tensor | None, extra_mask: Tensor | None):
         return self.expert.build_context(enc.layer_kv, enc.prefix_mask, extra, extra_mask)
@@ -353,7 +356,7 @@ class SmolMemPolicy(PreTrainedPolicy):
             raise SmolMemError(f"world-model training expects frames (t, t+k), got {g} frames per sample")
         with torch.no_grad():
             feats = self.model.backbone.vision_features(images.flatten(0, 2)).reshape(b, 2, -1, self.model.backbone.feature_dim)
-        mask = cam_mask[:, :, None].expand(-1, -1, TOKENS_PER_FRAME).reshape(b, -1)
+        mask = perceptual_mask(cam_mask)
         future_pad = batch.get(f"{self.camera_keys[0]}_is_pad")
         if future_pad is not None:
             mask = mask & ~future_pad[:, 1:2].bool()
