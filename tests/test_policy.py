@@ -82,22 +82,60 @@ def test_no_future_frame_reaches_an_earlier_step():
     t = torch.full((2,), 0.4)
     outputs = []
 
-    def record(ctx, actions, pad):
-        outputs.append(policy.model.expert(x, t, ctx))
-        return outputs[-1].sum(dim=(1, 2)) * 0  # a per-sample loss of zero
+    def record(ctx, actions, pad):  # the expert runs once over all frames, frame-major rows
+        frames = actions.shape[0] // 2
+        out = policy.model.expert(x.repeat(frames, 1, 1), t.repeat(frames), ctx)
+        outputs.append(out.view(frames, 2, 10, 6))
+        return out.sum(dim=(1, 2)) * 0  # a per-sample loss of zero
 
     policy.model.flow_loss = record
     batch = train_batch(policy)
     policy.forward(batch)
-    first = list(outputs)
-    outputs.clear()
+    first = outputs.pop()
     for k in CAMS:
         batch[k][:, -1] = torch.rand_like(batch[k][:, -1])
     batch["observation.state"][:, -1] += 3.0
     policy.forward(batch)
-    for i in range(len(first) - 1):
-        torch.testing.assert_close(first[i], outputs[i])
-    assert not torch.allclose(first[-1], outputs[-1])
+    second = outputs.pop()
+    assert first.shape[0] == len(policy.config.group_offsets) > 1
+    for i in range(first.shape[0] - 1):
+        torch.testing.assert_close(first[i], second[i])
+    assert not torch.allclose(first[-1], second[-1])
+
+
+def test_one_expert_pass_over_the_group_gives_each_frame_the_loss_of_a_frame_by_frame_pass():
+    """The expert runs once over all B*G frames; each frame must get the context (prefix + its own bank read),
+    chunk and padding that running the group frame by frame gives it."""
+    policy = make_policy(use_world_model=True)
+    x = torch.randn(1, 10, 6)
+    t = torch.full((1,), 0.4)
+
+    def deterministic_loss(ctx, actions, pad):  # no noise draws: the same inputs give the same loss
+        v = policy.model.expert(x.expand(actions.shape[0], -1, -1), t.expand(actions.shape[0]), ctx)
+        return ((v - actions) ** 2).mean(-1).masked_fill(pad, 0).sum(1)
+
+    policy.model.flow_loss = deterministic_loss
+    batch = train_batch(policy)
+    batch["observation.state_is_pad"][1, 0] = True  # one frame before its episode start
+    batch["action_is_pad"][0, -3:] = True
+    per_sample, _ = policy.forward(batch, reduction="none")
+
+    from smolmem.policy.memory import BankState
+    from smolmem.policy.modeling_smolmem import _select
+
+    cfg, model = policy.config, policy.model
+    offsets, g = cfg.group_offsets, len(cfg.group_offsets)
+    enc = policy._encode_frames(*policy._inputs(batch))
+    bank, rows, expected = BankState(), torch.arange(2) * g, []
+    for i, off in enumerate(offsets):
+        enc_i = _select(enc, rows + i)
+        extra, extra_mask, bank = model.memory_step(enc_i, bank, (batch["frame_index"].float() + off).clamp(min=0))
+        start = off - offsets[0]
+        pad = batch["action_is_pad"][:, start:start + 10] | batch["observation.state_is_pad"][:, i:i + 1]
+        expected.append(deterministic_loss(model.context(enc_i, extra, extra_mask), batch["action"][:, start:start + 10],
+                                           pad))
+    valid = (~batch["observation.state_is_pad"]).float()
+    torch.testing.assert_close(per_sample, (torch.stack(expected, 1) * valid).sum(1) / valid.sum(1))
 
 
 def test_memory_changes_the_output_and_memory_off_does_not_remember():
