@@ -27,13 +27,13 @@ STATE_FILE = "demo_state.json"
 EVAL_SEED = 100_000  # held out: demonstrations use seeds 0, 1, 2, ...
 MIN_FREE_MB = 2_000
 
-# Seconds measured on the reference machine (2 cores, nothing else running; the default plan took 25 min 22 s),
-# for the plan and its estimates.
-RECORD_S_PER_EPISODE = {"CueRecall": 1.8, "PickPlace": 2.3}
-STEP_S = {"smolmem": 0.86, "memory_off": 0.72}
+# Seconds measured on the reference machine (2 cores, nothing else running; the default plan at 800 steps took
+# 25 min 24 s), for the plan and its estimates.
+RECORD_S_PER_EPISODE = {"CueRecall": 1.45, "PickPlace": 1.85}
+STEP_S = {"smolmem": 0.88, "memory_off": 0.66}
 WORLD_MODEL_STEP_S = 0.45
 WORLD_MODEL_SLOWDOWN = 1.6
-EVAL_S_PER_EPISODE = {"CueRecall": 1.8, "PickPlace": 2.7}
+EVAL_S_PER_EPISODE = {"CueRecall": 1.8, "PickPlace": 2.5}
 OVERHEAD_S = 20  # report, plots, video concatenation
 
 BASE_ARGS = ["--policy.type=smolmem", "--policy.device=cpu", "--policy.push_to_hub=false"]

@@ -22,7 +22,6 @@ from lerobot.policies.common.flow_matching import euler_integrate, sample_noise,
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS, OBS_STATE
 from torch import Tensor, nn
-from torch.nn.attention import SDPBackend, sdpa_kernel
 
 from smolmem.errors import SmolMemError
 from smolmem.policy.backbone import TOKENS_PER_FRAME, Backbone, NanoBackbone, PrefixEncoding, TinyBackbone
@@ -310,13 +309,6 @@ class SmolMemPolicy(PreTrainedPolicy):
         """Training loss: the mean, or one value per sample with reduction="none" (LeRobot's sample weighting)."""
         if self.config.training_stage == "world_model":
             return self._world_model_loss(batch, reduction)
-        # PyTorch's CPU flash-attention backward is several times slower than the plain math kernel at these
-        # short sequence lengths (profiled on the nano-cpu step)
-        on_cpu = self.model.expert.action_in.weight.device.type == "cpu"
-        with sdpa_kernel(SDPBackend.MATH) if on_cpu and torch.is_grad_enabled() else nullcontext():
-            return self._policy_loss(batch, reduction)
-
-    def _policy_loss(self, batch: dict[str, Tensor], reduction: str) -> tuple[Tensor, dict]:
         inputs = self._inputs(batch)
         images, cam_mask, state, lang_ids, lang_mask = inputs
         b, g = images.shape[:2]
@@ -339,29 +331,34 @@ class SmolMemPolicy(PreTrainedPolicy):
             raise SmolMemError(f"the batch's actions have {actions.shape[-1]} values, the policy predicts {self.action_dim}")
         if action_pad is None:
             action_pad = torch.zeros(actions.shape[:2], dtype=torch.bool, device=actions.device)
-        # the bank is built frame by frame, then the expert runs once over all B*G frames (frame-major rows):
-        # one large pass is cheaper on a CPU than G small ones
+        losses = self._group_losses(enc, now, actions, action_pad, frame_valid, b, g)
+        # per sample: the mean over its valid frames (frames before the episode start carry no loss)
+        w = frame_valid.float()
+        per_sample = (losses * w).sum(1) / w.sum(1).clamp(min=1)
+        loss = per_sample.mean()
+        return (per_sample if reduction == "none" else loss), {"flow_loss": loss.item(), "frames": g}
+
+    def _group_losses(self, enc: PrefixEncoding, now: Tensor, actions: Tensor, action_pad: Tensor,
+                      frame_valid: Tensor, b: int, g: int) -> Tensor:
+        """Flow loss of every frame (B, G): the bank is built frame by frame, then the expert runs once over all
+        B*G frames (frame-major rows), which is cheaper on a CPU than G small passes."""
+        offsets = self.config.group_offsets
         bank = BankState()
-        rows = torch.arange(b, device=images.device) * g
-        order = torch.cat([rows + i for i in range(g)])
+        rows = torch.arange(b, device=now.device) * g
         extras, extra_masks = [], []
         for i, off in enumerate(offsets):
             extra, extra_mask, bank = self.model.memory_step(_select(enc, rows + i), bank, (now + off).clamp(min=0))
             extras.append(extra)
             extra_masks.append(extra_mask)
         has_extra = extras[0] is not None
+        order = torch.cat([rows + i for i in range(g)])
         ctx = self.model.context(_select(enc, order), torch.cat(extras) if has_extra else None,
                                  torch.cat(extra_masks) if has_extra else None)
         n = self.config.chunk_size
         chunks = torch.cat([actions[:, off - offsets[0]:off - offsets[0] + n] for off in offsets])
         pads = torch.cat([action_pad[:, off - offsets[0]:off - offsets[0] + n] | ~frame_valid[:, i:i + 1]
                           for i, off in enumerate(offsets)])
-        losses = self.model.flow_loss(ctx, chunks, pads).view(g, b).T  # (B, G)
-        # per sample: the mean over its valid frames (frames before the episode start carry no loss)
-        w = frame_valid.float()
-        per_sample = (losses * w).sum(1) / w.sum(1).clamp(min=1)
-        loss = per_sample.mean()
-        return (per_sample if reduction == "none" else loss), {"flow_loss": loss.item(), "frames": g}
+        return self.model.flow_loss(ctx, chunks, pads).view(g, b).T
 
     def _world_model_loss(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         images, cam_mask, _, _, _ = self._inputs(batch)
