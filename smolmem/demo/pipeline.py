@@ -27,10 +27,10 @@ STATE_FILE = "demo_state.json"
 EVAL_SEED = 100_000  # held out: demonstrations use seeds 0, 1, 2, ...
 MIN_FREE_MB = 2_000
 
-# Seconds measured on the reference machine (2 cores, nothing else running; the default plan at 800 steps took
-# 25 min 24 s), for the plan and its estimates.
+# Seconds measured on the reference machine (2 cores, nothing else running; the plan at 750 steps took 25 min
+# 11 s, at 800 steps 25 min 24 s: the machine's speed varies by ~10%), for the plan and its estimates.
 RECORD_S_PER_EPISODE = {"CueRecall": 1.45, "PickPlace": 1.85}
-STEP_S = {"smolmem": 0.88, "memory_off": 0.66}
+STEP_S = {"smolmem": 0.84, "memory_off": 0.77}
 WORLD_MODEL_STEP_S = 0.45
 WORLD_MODEL_SLOWDOWN = 1.6
 EVAL_S_PER_EPISODE = {"CueRecall": 1.8, "PickPlace": 2.5}
@@ -51,7 +51,7 @@ class DemoPlan:
     # policy fits them by memorising layouts, and memory on and off both stay near chance (docs/results.md).
     episodes: dict[str, int] = field(default_factory=lambda: {"CueRecall": 75, "PickPlace": 25})
     cue_cycle: bool = True
-    steps: int = 750
+    steps: int = 700  # ~24 min here, a minute of margin for the machine's variance; 1500 reach CueRecall's goal
     # The world model's imagination made policy training ~60% slower on a 2-core CPU (Conveyor: 13.4 against
     # 8.5 min, measured before its tokens were cached with the prefix), which does not fit the default 25
     # minutes: on with --world-model.
