@@ -161,7 +161,7 @@ def record_dataset(cfg: RecordConfig, progress: Callable[[int, int, bool], None]
             with _interrupts_deferred():  # a Ctrl-C while an episode is written lands after it
                 if ds is None and not root.exists():
                     shutil.rmtree(partial, ignore_errors=True)
-                    # streaming encoding: the videos are encoded in threads while the next episode runs
+                    # streaming encoding: the videos are encoded in threads while the frames are added, not at the save
                     ds = LeRobotDataset.create(cfg.repo_id, fps=SIM_FPS, features=features, root=partial,
                                                robot_type=f"{arm.name}_twin", use_videos=True, streaming_encoding=True)
                 elif ds is None:
