@@ -57,7 +57,7 @@ def perceptual_mask(camera_mask: Tensor) -> Tensor:
     return camera_mask[:, :, None].expand(-1, -1, TOKENS_PER_FRAME).reshape(camera_mask.shape[0], -1)
 
 
-def _select(enc: PrefixEncoding, idx: Tensor) -> PrefixEncoding:
+def _select(enc: PrefixEncoding, idx: Tensor | slice) -> PrefixEncoding:
     return PrefixEncoding([(k[idx], v[idx]) for k, v in enc.layer_kv], enc.prefix_mask[idx], enc.visual_features[idx],
                           enc.camera_mask[idx], enc.cognitive[idx],
                           None if enc.imagined is None else enc.imagined[idx])
@@ -342,22 +342,20 @@ class SmolMemPolicy(PreTrainedPolicy):
                       frame_valid: Tensor, b: int, g: int) -> Tensor:
         """Flow loss of every frame (B, G): the bank is built frame by frame, then the expert runs once over all
         B*G frames (frame-major rows), which is cheaper on a CPU than G small passes."""
-        offsets = self.config.group_offsets
-        bank = BankState()
-        rows = torch.arange(b, device=now.device) * g
-        extras, extra_masks = [], []
-        for i, off in enumerate(offsets):
-            extra, extra_mask, bank = self.model.memory_step(_select(enc, rows + i), bank, (now + off).clamp(min=0))
+        offsets, n = self.config.group_offsets, self.config.chunk_size
+        enc = _select(enc, torch.cat([torch.arange(b, device=now.device) * g + i for i in range(g)]))  # frame-major
+        bank, extras, extra_masks = BankState(), [], []
+        for i, off in enumerate(offsets):  # frame i is rows i*b:(i+1)*b, a view
+            extra, extra_mask, bank = self.model.memory_step(_select(enc, slice(i * b, (i + 1) * b)), bank,
+                                                             (now + off).clamp(min=0))
             extras.append(extra)
             extra_masks.append(extra_mask)
         has_extra = extras[0] is not None
-        order = torch.cat([rows + i for i in range(g)])
-        ctx = self.model.context(_select(enc, order), torch.cat(extras) if has_extra else None,
+        ctx = self.model.context(enc, torch.cat(extras) if has_extra else None,
                                  torch.cat(extra_masks) if has_extra else None)
-        n = self.config.chunk_size
-        chunks = torch.cat([actions[:, off - offsets[0]:off - offsets[0] + n] for off in offsets])
-        pads = torch.cat([action_pad[:, off - offsets[0]:off - offsets[0] + n] | ~frame_valid[:, i:i + 1]
-                          for i, off in enumerate(offsets)])
+        starts = [off - offsets[0] for off in offsets]
+        chunks = torch.cat([actions[:, s:s + n] for s in starts])
+        pads = torch.cat([action_pad[:, s:s + n] | ~frame_valid[:, i:i + 1] for i, s in enumerate(starts)])
         return self.model.flow_loss(ctx, chunks, pads).view(g, b).T
 
     def _world_model_loss(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
