@@ -14,6 +14,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from smolmem.policy.attention import attention
 from smolmem.policy.memory import sinusoidal_encoding
 
 
@@ -97,13 +98,12 @@ class ExpertLayer(nn.Module):
     def forward(self, x: Tensor, ctx: LayerContext | None) -> Tensor:
         h = self.norm1(x)
         q = self._heads(self.q_proj(h), self.s.heads)
-        gqa = self.s.heads != self.s.kv_heads  # grouped-query attention without copying K/V per head
         if self.cross:
-            out = F.scaled_dot_product_attention(q, ctx.k, ctx.v, attn_mask=ctx.mask[:, None, None, :], enable_gqa=gqa)
+            out = attention(q, ctx.k, ctx.v, ctx.mask)
         else:
             k = self._heads(self.k_proj(h), self.s.kv_heads)
             v = self._heads(self.v_proj(h), self.s.kv_heads)
-            out = F.scaled_dot_product_attention(q, k, v, is_causal=True, enable_gqa=gqa)
+            out = attention(q, k, v, causal=True)
         x = x + self.o_proj(out.transpose(1, 2).reshape(x.shape[0], x.shape[1], -1))
         return x + self.mlp(self.norm2(x))
 

@@ -17,6 +17,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from smolmem.policy.attention import attention
+
 
 def sinusoidal_encoding(t: Tensor, dim: int, max_period: float = 10_000.0) -> Tensor:
     """(...,) timesteps -> (..., dim) sin/cos features."""
@@ -55,9 +57,7 @@ class RetrievalBlock(nn.Module):
         def split(t: Tensor) -> Tensor:
             return t.view(b, -1, h, d // h).transpose(1, 2)
 
-        mask = None if key_mask is None else key_mask[:, None, None, :]
-        out = F.scaled_dot_product_attention(split(self.q(x)), split(self.k(keys)), split(self.v(values)),
-                                             attn_mask=mask)
+        out = attention(split(self.q(x)), split(self.k(keys)), split(self.v(values)), key_mask)
         x = self.norm1(x + out.transpose(1, 2).reshape(b, n, d))
         return self.norm2(x + self.ffn(x))
 
