@@ -27,10 +27,14 @@ STATE_FILE = "demo_state.json"
 EVAL_SEED = 100_000  # held out: demonstrations use seeds 0, 1, 2, ...
 MIN_FREE_MB = 2_000
 
-# Seconds measured on the reference machine (2 cores, nothing else running; the plan at 750 steps took 25 min
-# 11 s, at 800 steps 25 min 24 s: the machine's speed varies by ~10%), for the plan and its estimates.
+# Seconds measured on the reference machine (2 cores, nothing else running; the machine's speed varies by
+# ~10%), for the plan and its estimates. Each training run starts lerobot-train and encodes every frame's
+# frozen prefix once (smolmem.training.prefill) before its steps.
 RECORD_S_PER_EPISODE = {"CueRecall": 1.45, "PickPlace": 1.85}
-STEP_S = {"smolmem": 0.84, "memory_off": 0.77}
+FRAMES_PER_EPISODE = {"CueRecall": 114, "PickPlace": 141}
+TRAIN_START_S = 20
+PREFILL_S_PER_FRAME = 0.011
+STEP_S = {"smolmem": 0.46, "memory_off": 0.29}
 WORLD_MODEL_STEP_S = 0.45
 WORLD_MODEL_SLOWDOWN = 1.6
 EVAL_S_PER_EPISODE = {"CueRecall": 1.8, "PickPlace": 2.5}
@@ -73,7 +77,8 @@ class DemoPlan:
 
     def estimate_s(self) -> dict[str, float]:
         record = sum(RECORD_S_PER_EPISODE[t] * self.episodes[t] for t in self.tasks)
-        train = {v: STEP_S[v] * self.steps for v in self.variants}
+        frames = sum(FRAMES_PER_EPISODE[t] * self.episodes[t] for t in self.tasks)
+        train = {v: TRAIN_START_S + PREFILL_S_PER_FRAME * frames + STEP_S[v] * self.steps for v in self.variants}
         evals = sum(EVAL_S_PER_EPISODE[t] * self.eval_episodes for t in self.tasks) * len(self.variants)
         wm = WORLD_MODEL_STEP_S * self.world_model_steps if self.world_model else 0.0
         factor = WORLD_MODEL_SLOWDOWN if self.world_model else 1.0
@@ -100,8 +105,8 @@ def plan_for(output: Path, budget_minutes: float | None = None, quick: bool = Fa
     layouts = max(4, min(100, round(25 * scale ** 0.5)))
     plan.episodes = {"CueRecall": 3 * layouts, "PickPlace": layouts}
     plan.eval_episodes = max(10, min(100, round(30 * scale ** 0.5)))
-    fixed = sum(v for k, v in plan.estimate_s().items() if not k.startswith("train"))
     per_step = sum(STEP_S[v] for v in plan.variants) * (WORLD_MODEL_SLOWDOWN if world_model else 1.0)
+    fixed = sum(plan.estimate_s().values()) - per_step * plan.steps  # everything but the training steps
     plan.steps = max(50, int((budget_minutes * 60 - fixed) / per_step))
     return plan
 

@@ -206,8 +206,12 @@ class SmolMemPolicy(PreTrainedPolicy):
         self._bank = BankState.from_tensors({k: v.to(self.config.device or "cpu") for k, v in tensors.items()})
 
     # ---------------------------------------------------------------- inputs
-    def _inputs(self, batch: dict[str, Tensor]):
-        """Images (B, G, C, 3, H, W), camera mask (B, C), state (B, G, S), language (B, L)."""
+    def _inputs(self, batch: dict[str, Tensor], images_optional: bool = False):
+        """Images (B, G, C, 3, H, W), camera mask (B, C), state (B, G, S), language (B, L).
+
+        With `images_optional` a batch without any camera gives images and camera mask None (frames whose
+        prefix is cached, e.g. after `fill_prefix_cache`).
+        """
         extra = [k for k in batch if k.startswith("observation.images.") and not k.endswith("_is_pad")
                  and k not in self.camera_keys]
         if extra:
@@ -215,6 +219,10 @@ class SmolMemPolicy(PreTrainedPolicy):
                 f"unexpected camera key(s) {extra}; this policy was trained on {self.camera_keys}: rename them with "
                 "--rename_map='{\"" + extra[0] + "\": \"" + self.camera_keys[0] + "\"}' or drop them")
         present = [k for k in self.camera_keys if k in batch]
+        if not present and images_optional and batch.get(OBS_STATE) is not None and OBS_LANGUAGE_TOKENS in batch:
+            state = batch[OBS_STATE]
+            return None, None, state if state.dim() == 3 else state[:, None], batch[OBS_LANGUAGE_TOKENS], \
+                batch[OBS_LANGUAGE_ATTENTION_MASK].bool()
         missing = [k for k in self.camera_keys if k not in batch]
         required_missing = [k for k in missing if k.removeprefix("observation.images.") not in self.config.optional_cameras
                             and k not in self.config.optional_cameras]
@@ -273,9 +281,13 @@ class SmolMemPolicy(PreTrainedPolicy):
     def _cached_prefix(self, keys: list[int], inputs) -> PrefixEncoding:
         """With a frozen connector: whole prefix encodings (B*G frames) from the RAM cache, computing missing ones."""
         images, cam_mask, state, lang_ids, lang_mask = inputs
-        g = images.shape[1]
+        g = state.shape[1]
 
         def compute(todo: list[int]) -> list[tuple]:
+            if images is None:
+                raise SmolMemError(f"dataset frame(s) {[keys[i] for i in todo][:5]} are not in the prefix cache and "
+                                   "the batch has no images: encode every frame first (fill_prefix_cache) or keep "
+                                   "the cameras in the batch")
             rows = torch.tensor(todo, device=images.device)
             with torch.no_grad():
                 enc = self.model.encode(images.flatten(0, 1)[rows], cam_mask[rows // g], state.flatten(0, 1)[rows],
@@ -300,6 +312,16 @@ class SmolMemPolicy(PreTrainedPolicy):
         return torch.stack([f.float() for f in items])
 
     # ---------------------------------------------------------------- training
+    def fill_prefix_cache(self, batch: dict[str, Tensor]) -> int:
+        """Encode and keep the prefix of each frame of a preprocessed batch of single frames, keyed by the
+        batch's dataset `index`, so that training batches of those frames need no images; returns the
+        number of frames cached."""
+        if not (self.config.cache_vision_features and self.config.freeze_connector):
+            raise SmolMemError("fill_prefix_cache needs --policy.cache_vision_features=true and "
+                               "--policy.freeze_connector=true")
+        self._cached_prefix(batch["index"].reshape(-1).long().tolist(), self._inputs(batch))
+        return len(self._prefix_cache)
+
     def get_optim_params(self):
         if self.config.training_stage == "world_model":
             return list(self.model.world_model.parameters())
@@ -309,23 +331,26 @@ class SmolMemPolicy(PreTrainedPolicy):
         """Training loss: the mean, or one value per sample with reduction="none" (LeRobot's sample weighting)."""
         if self.config.training_stage == "world_model":
             return self._world_model_loss(batch, reduction)
-        inputs = self._inputs(batch)
+        prefix_cached = self.config.cache_vision_features and self.config.freeze_connector
+        inputs = self._inputs(batch, images_optional=prefix_cached)
         images, cam_mask, state, lang_ids, lang_mask = inputs
-        b, g = images.shape[:2]
+        b, g = state.shape[:2]
         offsets = self.config.group_offsets
         if g != len(offsets):
             raise SmolMemError(f"expected {len(offsets)} frames per sample (memory group), got {g}")
         state_pad = batch.get(f"{OBS_STATE}_is_pad")
         frame_valid = ~state_pad.bool() if state_pad is not None else torch.ones(b, g, dtype=torch.bool,
-                                                                                  device=images.device)
+                                                                                  device=state.device)
         frame_index = self._frame_index(batch)
         keys = frame_keys(batch.get("index"), frame_index, offsets, b) if self.config.cache_vision_features else None
-        if keys is not None and self.config.freeze_connector:
+        if keys is not None and prefix_cached:
             enc = self._cached_prefix(keys, inputs)
         else:
+            if images is None:
+                raise SmolMemError("the batch has no images and no frame index to find cached prefixes by")
             features = self._cached_features(keys, images) if keys is not None else None
             enc = self._encode_frames(images, cam_mask, state, lang_ids, lang_mask, features)
-        now = torch.zeros(b, device=images.device) if frame_index is None else frame_index.reshape(b).float()
+        now = torch.zeros(b, device=state.device) if frame_index is None else frame_index.reshape(b).float()
         actions, action_pad = batch[ACTION], batch.get(f"{ACTION}_is_pad")
         if actions.shape[-1] != self.action_dim:
             raise SmolMemError(f"the batch's actions have {actions.shape[-1]} values, the policy predicts {self.action_dim}")

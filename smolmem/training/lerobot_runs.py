@@ -60,7 +60,8 @@ def run_lerobot_train(args: list[str], output_dir: Path, log: Path | None = None
     else:
         shutil.rmtree(output_dir, ignore_errors=True)
         cmd_args = [*args, f"--output_dir={output_dir}"]
-    cmd = [sys.executable, "-m", "lerobot.scripts.lerobot_train", *cmd_args]
+    # lerobot-train itself, with SmolMem's frozen prefixes encoded up front where the run caches them
+    cmd = [sys.executable, "-m", "smolmem.training.prefill", *cmd_args]
     if log is None:
         say("$ lerobot-train " + " ".join(cmd_args))
         if subprocess.run(cmd).returncode != 0:
