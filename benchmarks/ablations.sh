@@ -18,6 +18,8 @@ VARIANTS=${2-"smolmem_wm fifo add act"}
 CONVEYOR_VARIANTS=${3-"smolmem memory_off smolmem_wm"}
 BIN=${BIN:-.venv/bin}
 OUT=${OUT:-$DEMO/ablations}
+# lerobot-train through smolmem.training.prefill: the SmolMem variants encode each frame once and share it
+export SMOLMEM_PREFIX_CACHE_DIR=${SMOLMEM_PREFIX_CACHE_DIR:-$OUT/prefix_cache}
 plan() { "$BIN/python" -c "import json;print(json.load(open('$DEMO/demo_state.json'))['plan']['$1'])"; }
 STEPS=$(plan steps)
 EVAL_EPISODES=$(plan eval_episodes)
@@ -52,7 +54,7 @@ train_and_eval() {
   if [ ! -d "$run/checkpoints/last" ]; then
     local start; start=$(date +%s)
     # shellcheck disable=SC2086
-    "$BIN/lerobot-train" $data $args --batch_size="$batch" --output_dir="$run" > "$runs/$v.log" 2>&1
+    "$BIN/python" -m smolmem.training.prefill $data $args --batch_size="$batch" --output_dir="$run" > "$runs/$v.log" 2>&1
     "$BIN/python" - "$OUT/results.json" "$name" "$STEPS" "$batch" "$(( $(date +%s) - start ))" <<'EOF'
 import json, os, sys
 from smolmem.demo.report import hardware

@@ -15,6 +15,10 @@ OUT=${OUT:-outputs/recipes/${ROBOT}_${TASK}_nano}
 BIN=${BIN:-.venv/bin}
 VARIANTS=${VARIANTS:-"smolmem memory_off wm_off fifo add act"}
 NAME=local/${ROBOT}_$(echo "$TASK" | tr '[:upper:]' '[:lower:]')
+# lerobot-train, with every frame's frozen prefix encoded once and shared by the SmolMem variants
+# (smolmem/training/prefill.py; ~3 GB per 12k frames under $OUT/prefix_cache)
+TRAIN="$BIN/python -m smolmem.training.prefill"
+export SMOLMEM_PREFIX_CACHE_DIR=${SMOLMEM_PREFIX_CACHE_DIR:-$OUT/prefix_cache}
 PRESET=$("$BIN/python" -c "from smolmem.training.presets import PRESETS; print(' '.join(PRESETS['nano-cpu']))")
 COMMON="--dataset.repo_id=$NAME --dataset.root=$OUT/dataset --policy.device=cpu --policy.push_to_hub=false \
 --steps=$STEPS --save_freq=$STEPS --batch_size=8"
@@ -34,7 +38,7 @@ for v in $VARIANTS; do
     *) echo "unknown variant $v" >&2; exit 2 ;;
   esac
   # shellcheck disable=SC2086
-  [ -d "$run/checkpoints/last" ] || "$BIN/lerobot-train" $COMMON $args --output_dir="$run"
+  [ -d "$run/checkpoints/last" ] || $TRAIN $COMMON $args --output_dir="$run"
   "$BIN/smolmem" eval --policy "$run/checkpoints/last/pretrained_model" --robot "$ROBOT" --task "$TASK" \
       --episodes "$EVAL_EPISODES" --output "$OUT/eval/$v"
 done

@@ -47,6 +47,10 @@ def test_quick_demo_resumes_after_interruption_and_writes_a_consistent_report(tm
     for name in ("report.md", "results.json", "plots/success.png", "plots/loss.png", "rollouts.mp4"):
         assert (out / name).stat().st_size > 0, name
     assert list((out / "eval" / "smolmem" / "CueRecall" / "rerun").glob("*.rrd"))
+    # memory on encoded every frame before its first step; memory off (same frozen parts) read them back
+    assert "prefill: all" in (out / "train" / "smolmem.log").read_text()
+    assert "prefill: read" in (out / "train" / "memory_off.log").read_text()
+    assert not (out / "prefix_cache").exists()  # ~245 KB per frame, removed once both variants are trained
 
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 

@@ -12,7 +12,13 @@ from lerobot.policies.factory import make_policy, make_pre_post_processors
 
 from smolmem.errors import SmolMemError
 from smolmem.policy.configuration_smolmem import SmolMemConfig
-from smolmem.training.prefill import PrefixCachedDataset, prefill_prefix_cache, wants_prefill
+from smolmem.training.prefill import (
+    SHARED_CACHE_ENV,
+    PrefixCachedDataset,
+    prefill_for_training,
+    prefill_prefix_cache,
+    wants_prefill,
+)
 
 
 def _policy(meta, **kw):
@@ -80,3 +86,40 @@ def test_runs_that_do_not_cache_the_whole_prefix_are_left_to_plain_lerobot_train
                         world_model_layers=1, use_world_model=False, cache_vision_features=True, device="cpu",
                         push_to_hub=False)
     assert not wants_prefill(make_policy(cfg, ds_meta=meta), ds)  # connector trained: its prefix changes
+
+
+def test_runs_with_the_same_frozen_parts_share_the_saved_prefixes_and_others_encode_their_own(
+        cue_dataset, tmp_path, monkeypatch, caplog):
+    monkeypatch.setenv(SHARED_CACHE_ENV, str(tmp_path))
+    meta = cue_dataset.meta
+
+    def run(policy):
+        pre, _ = make_pre_post_processors(policy.config, dataset_stats=meta.stats)
+        ds = LeRobotDataset(cue_dataset.repo_id, root=cue_dataset.root,
+                            delta_timestamps=resolve_delta_timestamps(policy.config, meta))
+        caplog.clear()
+        with caplog.at_level("INFO", logger="smolmem.training.prefill"):
+            prefill_for_training(policy, ds, pre)
+        assert type(ds) is PrefixCachedDataset and len(policy.prefix_cache) == ds.num_frames
+        return caplog.text
+
+    first = _policy(meta)
+    assert "saved the prefixes" in run(first)
+    (saved,) = tmp_path.glob("prefix-*.safetensors")
+
+    # memory off is built with the same seed: the same frozen backbone and state projection
+    memory_off = _policy(meta, use_memory=False)
+    monkeypatch.setattr(memory_off.model, "encode", lambda *a, **k: pytest.fail("encoded a frame it could read"))
+    assert "read" in run(memory_off)
+    for key in (0, 17, meta.total_frames - 1):
+        a, b = first.prefix_cache.items[key], memory_off.prefix_cache.items[key]
+        assert torch.equal(a[0][0][0], b[0][0][0]) and torch.equal(a[1], b[1]) and torch.equal(a[4], b[4])
+
+    torch.manual_seed(5)  # other frozen weights: another fingerprint, its own file
+    other = make_policy(copy.deepcopy(first.config), ds_meta=meta)
+    assert "saved the prefixes" in run(other)
+    assert len(list(tmp_path.glob("prefix-*.safetensors"))) == 2
+
+    saved.write_bytes(saved.read_bytes()[:1000])  # a truncated file (a full disk, a killed run) is not trusted
+    log = run(_policy(meta))
+    assert "cannot read the prefix cache" in log and "saved the prefixes" in log

@@ -25,16 +25,18 @@ logger = logging.getLogger(__name__)
 REPO_ID = "smolmem/demo_so101"
 STATE_FILE = "demo_state.json"
 EVAL_SEED = 100_000  # held out: demonstrations use seeds 0, 1, 2, ...
-MIN_FREE_MB = 2_000
+MIN_FREE_MB = 5_000  # datasets, checkpoints and videos, plus ~3 GB of encoded prefixes shared by the variants
+PREFIX_CACHE = "prefix_cache"  # removed once every variant is trained
 
 # Seconds measured on the reference machine (2 cores, nothing else running; the machine's speed varies by
-# ~10%), for the plan and its estimates. Each training run starts lerobot-train and encodes every frame's
-# frozen prefix once (smolmem.training.prefill) before its steps.
+# ~10%), for the plan and its estimates. The first training run encodes every frame's frozen prefix before
+# its steps and saves it (smolmem.training.prefill); the others read it back.
 RECORD_S_PER_EPISODE = {"CueRecall": 1.45, "PickPlace": 1.85}
 FRAMES_PER_EPISODE = {"CueRecall": 114, "PickPlace": 141}
 TRAIN_START_S = 20
 PREFILL_S_PER_FRAME = 0.011
-STEP_S = {"smolmem": 0.46, "memory_off": 0.29}
+PREFIX_SHARE_S_PER_FRAME = 0.001  # writing the encoded prefixes, or reading them back
+STEP_S = {"smolmem": 0.47, "memory_off": 0.29}
 WORLD_MODEL_STEP_S = 0.45
 WORLD_MODEL_SLOWDOWN = 1.6
 EVAL_S_PER_EPISODE = {"CueRecall": 1.8, "PickPlace": 2.5}
@@ -55,7 +57,7 @@ class DemoPlan:
     # policy fits them by memorising layouts, and memory on and off both stay near chance (docs/results.md).
     episodes: dict[str, int] = field(default_factory=lambda: {"CueRecall": 75, "PickPlace": 25})
     cue_cycle: bool = True
-    steps: int = 700  # ~24 min here, a minute of margin for the machine's variance; 1500 reach CueRecall's goal
+    steps: int = 1200  # ~24 min here, a minute of margin for the machine's variance
     # The world model's imagination made policy training ~60% slower on a 2-core CPU (Conveyor: 13.4 against
     # 8.5 min, measured before its tokens were cached with the prefix), which does not fit the default 25
     # minutes: on with --world-model.
@@ -78,7 +80,8 @@ class DemoPlan:
     def estimate_s(self) -> dict[str, float]:
         record = sum(RECORD_S_PER_EPISODE[t] * self.episodes[t] for t in self.tasks)
         frames = sum(FRAMES_PER_EPISODE[t] * self.episodes[t] for t in self.tasks)
-        train = {v: TRAIN_START_S + PREFILL_S_PER_FRAME * frames + STEP_S[v] * self.steps for v in self.variants}
+        train = {v: TRAIN_START_S + (PREFILL_S_PER_FRAME if i == 0 else 0) * frames
+                 + PREFIX_SHARE_S_PER_FRAME * frames + STEP_S[v] * self.steps for i, v in enumerate(self.variants)}
         evals = sum(EVAL_S_PER_EPISODE[t] * self.eval_episodes for t in self.tasks) * len(self.variants)
         wm = WORLD_MODEL_STEP_S * self.world_model_steps if self.world_model else 0.0
         factor = WORLD_MODEL_SLOWDOWN if self.world_model else 1.0
@@ -196,6 +199,7 @@ class Demo:
 
     def train(self, variant: str, world_model: Path | None) -> None:
         from smolmem.training.lerobot_runs import run_lerobot_train
+        from smolmem.training.prefill import SHARED_CACHE_ENV
 
         stage = f"train_{variant}"
         if self.done(stage):
@@ -208,7 +212,9 @@ class Demo:
         wm = f"--policy.world_model_path={world_model}" if world_model else "--policy.use_world_model=false"
         run_lerobot_train([*self._train_args(p.steps), *VARIANTS[variant], f"--batch_size={batch}", wm], run,
                           log=run.parent / f"{variant}.log",
-                          progress=self._bar(f"3/4 training {variant}", p.steps))
+                          progress=self._bar(f"3/4 training {variant}", p.steps),
+                          env={SHARED_CACHE_ENV: str(self.out / PREFIX_CACHE)},
+                          note=lambda text: self._active.set_postfix_str(text))
         self._close_bar()
         self._mark(stage, {"seconds": time.perf_counter() - start, "steps": p.steps, "batch_size": batch,
                            "checkpoint": str(run / "checkpoints" / "last" / "pretrained_model")})
@@ -261,6 +267,7 @@ class Demo:
         world_model = self.train_world_model() if self.plan.world_model else None
         for variant in self.plan.variants:
             self.train(variant, world_model)
+        shutil.rmtree(self.out / PREFIX_CACHE, ignore_errors=True)
         for variant in self.plan.variants:
             for task in self.plan.tasks:
                 self.evaluate(variant, task)

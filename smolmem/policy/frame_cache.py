@@ -3,15 +3,19 @@
 Two granularities share one mechanism: the vision tower's features (valid whenever the images are not
 augmented) and, with a frozen connector, the whole prefix encoding (every kept LM layer's K/V, the
 visual features, the cognitive token, and the frozen world model's imagined tokens), which removes the
-language model and the world model from the training step.
+language model and the world model from the training step. Whole prefix caches can be saved to and read
+from one safetensors file, so that runs with the same frozen parts share them.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 
 import torch
 import torch.nn.functional as F
+from safetensors import safe_open
+from safetensors.torch import load_file, save_file
 from torch import Tensor
 
 from smolmem.policy.backbone import PrefixEncoding
@@ -72,3 +76,48 @@ def unpack_prefix(items: list[tuple], dtype: torch.dtype) -> PrefixEncoding:
     imagined = None if items[0][5] is None else torch.stack([it[5] for it in items]).float()
     return PrefixEncoding(layer_kv, mask, torch.stack([it[2] for it in items]).float(),
                           torch.stack([it[3] for it in items]), torch.stack([it[4] for it in items]).float(), imagined)
+
+
+PREFIX_FILE_FORMAT = "1"
+
+
+def save_prefix_items(items: dict[int, tuple], path: Path, metadata: dict[str, str]) -> None:
+    """Write packed prefix items (dataset index -> `pack_prefix` item) to one safetensors file, atomically."""
+    keys = sorted(items)
+    its = [items[k] for k in keys]
+    layers = len(its[0][0])
+    tensors = {"index": torch.tensor(keys, dtype=torch.int64),
+               "lengths": torch.tensor([it[1].shape[0] for it in its], dtype=torch.int64),
+               "prefix_mask": torch.cat([it[1] for it in its]),
+               "visual_features": torch.stack([it[2] for it in its]), "camera_mask": torch.stack([it[3] for it in its]),
+               "cognitive": torch.stack([it[4] for it in its])}
+    for layer in range(layers):  # (kv_heads, n, d) per frame, concatenated along the positions
+        tensors[f"layer{layer}.k"] = torch.cat([it[0][layer][0] for it in its], dim=1)
+        tensors[f"layer{layer}.v"] = torch.cat([it[0][layer][1] for it in its], dim=1)
+    if its[0][5] is not None:
+        tensors["imagined"] = torch.stack([it[5] for it in its])
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp),
+              metadata={**metadata, "format": PREFIX_FILE_FORMAT, "layers": str(layers)})
+    tmp.replace(path)
+
+
+def load_prefix_items(path: Path) -> tuple[dict[int, tuple], dict[str, str]]:
+    """Read a `save_prefix_items` file back: (dataset index -> item, metadata)."""
+    with safe_open(str(path), framework="pt") as f:
+        meta = f.metadata() or {}
+        if meta.get("format") != PREFIX_FILE_FORMAT:
+            raise ValueError(f"{path} is not a prefix cache of format {PREFIX_FILE_FORMAT}")
+    t = load_file(str(path))
+    lengths = t["lengths"].tolist()
+    masks = t["prefix_mask"].split(lengths)
+    kv = [(t[f"layer{i}.k"].split(lengths, dim=1), t[f"layer{i}.v"].split(lengths, dim=1))
+          for i in range(int(meta["layers"]))]
+    imagined = t.get("imagined")
+    items = {}
+    for j, key in enumerate(t["index"].tolist()):
+        items[key] = ([(k[j], v[j]) for k, v in kv], masks[j], t["visual_features"][j], t["camera_mask"][j],
+                      t["cognitive"][j], None if imagined is None else imagined[j])
+    return items, meta

@@ -312,6 +312,11 @@ class SmolMemPolicy(PreTrainedPolicy):
         return torch.stack([f.float() for f in items])
 
     # ---------------------------------------------------------------- training
+    @property
+    def prefix_cache(self) -> FrameCache:
+        """Dataset frame index -> packed prefix (with a frozen connector and cached features)."""
+        return self._prefix_cache
+
     def fill_prefix_cache(self, batch: dict[str, Tensor]) -> int:
         """Encode and keep the prefix of each frame of a preprocessed batch of single frames, keyed by the
         batch's dataset `index`, so that training batches of those frames need no images; returns the

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import re
 import shutil
 import subprocess
@@ -17,6 +18,7 @@ logger = logging.getLogger(__name__)
 
 _STEP = re.compile(r"\bstep:(\d+(?:\.\d+)?)([KMB]?)\s.*?\bloss:([-+0-9.eE]+)")
 _SCALE = {"": 1, "K": 1_000, "M": 1_000_000, "B": 1_000_000_000}
+_PREFILL = re.compile(r"prefill: encoded (\d+)/(\d+) frames")
 
 
 def parse_loss_line(line: str) -> tuple[int, float] | None:
@@ -47,8 +49,12 @@ def last_checkpoint(output_dir: Path) -> Path | None:
 
 def run_lerobot_train(args: list[str], output_dir: Path, log: Path | None = None,
                       progress: Callable[[int, float], None] | None = None,
-                      say: Callable[[str], None] = logger.info) -> Path:
+                      say: Callable[[str], None] = logger.info, env: dict[str, str] | None = None,
+                      note: Callable[[str], None] | None = None) -> Path:
     """Train (or resume an interrupted run in `output_dir`); returns the final pretrained_model folder.
+
+    `progress(step, loss)` gets the loss curve as it is logged, `note(text)` the frame-encoding progress
+    before the first step; `env` is added to the child's environment.
 
     A run that stopped before its first checkpoint is started again from scratch; one with a checkpoint
     continues from it with LeRobot's `--resume=true`.
@@ -62,9 +68,10 @@ def run_lerobot_train(args: list[str], output_dir: Path, log: Path | None = None
         cmd_args = [*args, f"--output_dir={output_dir}"]
     # lerobot-train itself, with SmolMem's frozen prefixes encoded up front where the run caches them
     cmd = [sys.executable, "-m", "smolmem.training.prefill", *cmd_args]
+    child_env = {**os.environ, **(env or {})}
     if log is None:
         say("$ lerobot-train " + " ".join(cmd_args))
-        if subprocess.run(cmd).returncode != 0:
+        if subprocess.run(cmd, env=child_env).returncode != 0:
             raise SmolMemError("lerobot-train failed (see its output above)")
     else:
         log = Path(log)
@@ -72,12 +79,12 @@ def run_lerobot_train(args: list[str], output_dir: Path, log: Path | None = None
         with log.open("a") as fh:
             fh.write("$ lerobot-train " + " ".join(cmd_args) + "\n")
             fh.flush()
-            proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT)
+            proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=child_env)
             seen = 0
             try:
                 while proc.poll() is None:
                     time.sleep(2)
-                    seen = _report(log, seen, progress)
+                    seen = _report(log, seen, progress, note)
             except BaseException:
                 proc.terminate()  # Ctrl-C: stop the child too; its last checkpoint is kept for a resume
                 proc.wait(timeout=30)
@@ -92,9 +99,14 @@ def run_lerobot_train(args: list[str], output_dir: Path, log: Path | None = None
     return final / "pretrained_model"
 
 
-def _report(log: Path, seen: int, progress: Callable[[int, float], None] | None) -> int:
+def _report(log: Path, seen: int, progress: Callable[[int, float], None] | None,
+            note: Callable[[str], None] | None = None) -> int:
     curve = read_loss_curve(log)
     if progress:
         for step, loss in curve[seen:]:
             progress(step, loss)
+    if note and not curve:  # before the first step: how far the frame encoding is
+        found = _PREFILL.findall(Path(log).read_text(errors="replace")) if Path(log).is_file() else []
+        if found:
+            note(f"encoding frames {found[-1][0]}/{found[-1][1]}")
     return len(curve)

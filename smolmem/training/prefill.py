@@ -7,25 +7,37 @@ encoded at its first draw, and the data loader decodes every sampled frame from 
 random access into AV1 costs ~5 ms per camera-frame on a 2-core CPU, more than the training step itself
 when memory is off (`benchmarks/prefill_throughput.py`). Here every episode is decoded once, in order
 (~0.3 ms per camera-frame), run through the run's own preprocessor and encoded in batches; training then
-reads prefixes from RAM and the data loader skips the videos. Everything else is lerobot-train unchanged:
-arguments, logs, checkpoints, resume. Other policies and settings run as plain lerobot-train.
+reads prefixes from RAM and the data loader skips the videos. With `SMOLMEM_PREFIX_CACHE_DIR` set, the
+prefixes are also saved there (one safetensors file per fingerprint of the frozen weights and the
+dataset), and a later run with the same frozen parts reads them instead of encoding. Everything else is
+lerobot-train unchanged: arguments, logs, checkpoints, resume. Other policies and settings run as plain
+lerobot-train.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
+import os
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from lerobot.datasets.dataset_reader import DatasetReader
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.datasets.video_utils import decode_video_frames
 
+from smolmem.policy.frame_cache import load_prefix_items, save_prefix_items
+
 logger = logging.getLogger(__name__)
 
 FRAMES_PER_BATCH = 32
+# A folder where runs with the same frozen parts share their encoded prefixes (the demo's two variants).
+SHARED_CACHE_ENV = "SMOLMEM_PREFIX_CACHE_DIR"
 
 
 class _ReaderWithoutVideos(DatasetReader):
@@ -90,10 +102,52 @@ def prefill_prefix_cache(policy: Any, dataset: LeRobotDataset, preprocessor: Cal
     return cached
 
 
-def _prefill(policy: Any, dataset: Any, preprocessor: Callable[[dict], dict]) -> None:
+def prefix_fingerprint(policy: Any, dataset: LeRobotDataset) -> str:
+    """Hash of what a frame's cached prefix depends on: the frozen weights, the encoding settings, the state
+    normalisation and the dataset's files (a re-recorded dataset at the same path gets another hash)."""
+    h = hashlib.sha256()
+    cfg = policy.config
+    frozen = ("model.backbone.", "model.state_proj.") + (("model.world_model.",) if cfg.use_world_model else ())
+    for name, t in sorted(policy.state_dict().items()):
+        if name.startswith(frozen):
+            h.update(name.encode())
+            h.update(t.detach().float().contiguous().cpu().numpy().tobytes())
+    settings = {k: getattr(cfg, k) for k in ("backbone", "vlm_model_name", "image_size", "vlm_layers",
+                                             "tokenizer_max_length", "use_world_model", "world_model_horizon")}
+    h.update(json.dumps(settings, sort_keys=True).encode())
+    for stat in ("mean", "std"):
+        h.update(np.asarray(dataset.meta.stats.get("observation.state", {}).get(stat, [])).tobytes())
+    for f in sorted(p for p in Path(dataset.root).rglob("*") if p.is_file() and p.parts[-2:-1] != (".cache",)):
+        h.update(f"{f.relative_to(dataset.root)}:{f.stat().st_size}".encode())
+    return h.hexdigest()[:24]
+
+
+def _load_shared(policy: Any, path: Path, fingerprint: str, frames: int) -> bool:
+    try:
+        items, meta = load_prefix_items(path)
+    except Exception as err:  # a truncated or foreign file: encode again, and overwrite it after
+        logger.warning(f"prefill: cannot read the prefix cache {path} ({err}); encoding the frames again")
+        return False
+    if meta.get("fingerprint") != fingerprint or len(items) < frames:
+        logger.warning(f"prefill: {path} was written for other frozen weights or another dataset; encoding again")
+        return False
+    policy.prefix_cache.items.update(items)
+    logger.info(f"prefill: read {len(items)} frames' prefixes from {path}")
+    return True
+
+
+def prefill_for_training(policy: Any, dataset: Any, preprocessor: Callable[[dict], dict]) -> None:
     if not wants_prefill(policy, dataset):
         return
     start, last = time.perf_counter(), [0.0]
+    shared_dir = os.environ.get(SHARED_CACHE_ENV)
+    shared = None
+    if shared_dir:
+        fingerprint = prefix_fingerprint(policy, dataset)
+        shared = Path(shared_dir) / f"prefix-{fingerprint}.safetensors"
+        if shared.is_file() and _load_shared(policy, shared, fingerprint, dataset.num_frames):
+            dataset.__class__ = PrefixCachedDataset
+            return
 
     def report(done: int, total: int) -> None:
         now = time.perf_counter()
@@ -106,6 +160,12 @@ def _prefill(policy: Any, dataset: Any, preprocessor: Callable[[dict], dict]) ->
         dataset.__class__ = PrefixCachedDataset
         logger.info(f"prefill: all {cached} frames cached in {time.perf_counter() - start:.0f} s; "
                     "the data loader skips the videos")
+        if shared is not None:
+            try:
+                save_prefix_items(policy.prefix_cache.items, shared, {"fingerprint": fingerprint})
+                logger.info(f"prefill: saved the prefixes to {shared} for runs with the same frozen parts")
+            except OSError as err:  # a full disk costs the next run its encoding, not this run
+                logger.warning(f"prefill: could not save the prefix cache to {shared} ({err.strerror})")
 
 
 def main() -> None:
@@ -126,7 +186,7 @@ def main() -> None:
     def processors(*args, **kwargs):
         pre, post = make_processors(*args, **kwargs)
         if "policy" in seen and "dataset" in seen:
-            _prefill(seen["policy"], seen["dataset"], pre)
+            prefill_for_training(seen["policy"], seen["dataset"], pre)
         return pre, post
 
     lerobot_train.make_train_eval_datasets, lerobot_train.make_policy = datasets, policy
