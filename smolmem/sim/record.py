@@ -121,6 +121,7 @@ def record_dataset(cfg: RecordConfig, progress: Callable[[int, int, bool], None]
                            **((cfg.task_kwargs or {}) if task == "CueRecall" else {})) for task in cfg.tasks}
     turns = cfg.turns
     features = dataset_features(cfg.image_size, cfg.cameras)
+    queue_size = max(env.unwrapped.max_episode_steps for env in envs.values()) + 2  # an episode's frames + sentinel
     done = 0
     attempt = 0
     if cfg.resume:
@@ -159,13 +160,16 @@ def record_dataset(cfg: RecordConfig, progress: Callable[[int, int, bool], None]
                     progress(done, cfg.episodes, False)
                 continue
             with _interrupts_deferred():  # a Ctrl-C while an episode is written lands after it
+                # streaming encoding: the videos are encoded in threads while the frames are added, not at the
+                # save. Its queue drops a frame that waits 0.1 s for room (LeRobot 0.6.1), which left a video one
+                # frame short on this loaded 2-core machine; a queue that holds a whole episode never waits.
+                stream = {"streaming_encoding": True, "encoder_queue_maxsize": queue_size}
                 if ds is None and not root.exists():
                     shutil.rmtree(partial, ignore_errors=True)
-                    # streaming encoding: the videos are encoded in threads while the frames are added, not at the save
                     ds = LeRobotDataset.create(cfg.repo_id, fps=SIM_FPS, features=features, root=partial,
-                                               robot_type=f"{arm.name}_twin", use_videos=True, streaming_encoding=True)
+                                               robot_type=f"{arm.name}_twin", use_videos=True, **stream)
                 elif ds is None:
-                    ds = LeRobotDataset.resume(cfg.repo_id, root=root, streaming_encoding=True)
+                    ds = LeRobotDataset.resume(cfg.repo_id, root=root, **stream)
                 for frame in frames:
                     ds.add_frame(frame)
                 ds.save_episode()

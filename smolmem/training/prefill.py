@@ -31,6 +31,7 @@ from lerobot.datasets.dataset_reader import DatasetReader
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.datasets.video_utils import decode_video_frames
 
+from smolmem.errors import SmolMemError
 from smolmem.policy.frame_cache import load_prefix_items, save_prefix_items
 
 logger = logging.getLogger(__name__)
@@ -77,7 +78,13 @@ def episode_frames(dataset: LeRobotDataset, ep_idx: int) -> dict[str, Any]:
     for key in dataset.meta.video_keys:
         path = dataset.root / dataset.meta.get_video_file_path(ep_idx, key)
         shift = ep[f"videos/{key}/from_timestamp"]
-        batch[key] = decode_video_frames(path, [shift + t for t in ts], dataset.tolerance_s, dataset._video_backend)
+        try:
+            batch[key] = decode_video_frames(path, [shift + t for t in ts], dataset.tolerance_s,
+                                             dataset._video_backend)
+        except (IndexError, RuntimeError) as err:  # e.g. a video shorter than its episode
+            raise SmolMemError(f"episode {ep_idx}: cannot decode its {len(ts)} frames of {key} from {path} ({err}); "
+                               "the dataset's videos do not match its frames: record the episodes again (a "
+                               "recorder that dropped frames leaves videos short)") from err
     batch["task"] = [dataset.meta.tasks.iloc[int(i)].name for i in batch["task_index"]]
     return batch
 
@@ -191,7 +198,11 @@ def main() -> None:
 
     lerobot_train.make_train_eval_datasets, lerobot_train.make_policy = datasets, policy
     lerobot_train.make_pre_post_processors = processors
-    lerobot_train.main()
+    try:
+        lerobot_train.main()
+    except SmolMemError as err:
+        logger.error(f"smolmem: {err}")
+        raise SystemExit(2) from None
 
 
 if __name__ == "__main__":
