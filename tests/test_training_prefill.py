@@ -123,3 +123,23 @@ def test_runs_with_the_same_frozen_parts_share_the_saved_prefixes_and_others_enc
     saved.write_bytes(saved.read_bytes()[:1000])  # a truncated file (a full disk, a killed run) is not trusted
     log = run(_policy(meta))
     assert "cannot read the prefix cache" in log and "saved the prefixes" in log
+
+
+def test_a_video_shorter_than_its_episode_is_named_not_a_decoder_traceback(cue_dataset, tmp_path):
+    """As left by a recorder that dropped frames: the last episode's video ends before its last frames."""
+    import shutil
+
+    import pandas as pd
+
+    root = tmp_path / "short"
+    shutil.copytree(cue_dataset.root, root)
+    key = cue_dataset.meta.video_keys[0]
+    (episodes,) = (root / "meta" / "episodes").rglob("*.parquet")
+    df = pd.read_parquet(episodes)
+    df.loc[df.index[-1], f"videos/{key}/from_timestamp"] += 0.5  # its frames now reach past the file's end
+    df.to_parquet(episodes)
+    policy = _policy(cue_dataset.meta)
+    pre, _ = make_pre_post_processors(policy.config, dataset_stats=cue_dataset.meta.stats)
+    ds = LeRobotDataset(cue_dataset.repo_id, root=root)
+    with pytest.raises(SmolMemError, match=f"episode {len(df) - 1}: cannot decode .*record the episodes again"):
+        prefill_prefix_cache(policy, ds, pre)
