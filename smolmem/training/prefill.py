@@ -93,7 +93,7 @@ def prefill_prefix_cache(policy: Any, dataset: LeRobotDataset, preprocessor: Cal
                          progress: Callable[[int, int], None] | None = None) -> int:
     """Encode every frame of `dataset` into the policy's prefix cache; returns the frames cached."""
     episodes = dataset.episodes if dataset.episodes is not None else range(dataset.meta.total_episodes)
-    total, done = dataset.num_frames, 0
+    total, done, cached = dataset.num_frames, 0, len(policy.prefix_cache)
     device = next(policy.parameters()).device
     amp = torch.autocast(device.type, dtype=torch.bfloat16, enabled=bool(policy.config.use_amp))
     for ep_idx in episodes:
@@ -124,7 +124,7 @@ def prefix_fingerprint(policy: Any, dataset: LeRobotDataset) -> str:
     h.update(json.dumps(settings, sort_keys=True).encode())
     for stat in ("mean", "std"):
         h.update(np.asarray(dataset.meta.stats.get("observation.state", {}).get(stat, [])).tobytes())
-    for f in sorted(p for p in Path(dataset.root).rglob("*") if p.is_file() and p.parts[-2:-1] != (".cache",)):
+    for f in sorted(p for p in Path(dataset.root).rglob("*") if p.is_file()):
         h.update(f"{f.relative_to(dataset.root)}:{f.stat().st_size}".encode())
     return h.hexdigest()[:24]
 
