@@ -26,9 +26,9 @@ def test_memory_timesteps_and_frame_cache_survive_lerobots_preprocessor(cue_data
     assert "frame_index" not in batch  # why the policy cannot simply read it
 
     seen = []
-    original = policy.model.memory_step
-    monkeypatch.setattr(policy.model, "memory_step", lambda enc, bank, t: (seen.append(t.tolist()),
-                                                                            original(enc, bank, t))[1])
+    original = policy.model.memory_group
+    monkeypatch.setattr(policy.model, "memory_group", lambda enc, times: (seen.extend(times.tolist()),
+                                                                           original(enc, times))[1])
     policy.train()
     policy.forward(batch)
     frames = raw["frame_index"].tolist()

@@ -98,3 +98,47 @@ def test_batched_merge_uses_each_episodes_own_pair():
         x = torch.tensor([a[t], b[t]]).view(2, 1, 2)
         s = append_and_consolidate(s, {"per": x}, torch.tensor([t, t]), capacity=2)
     assert s.times.tolist() == [[0.0, 1.0], [0.0, 2.0]]
+
+
+def _frame_by_frame(stream, frames, times, masks):
+    """G frames read one at a time, each written to the bank after its read (the inference order)."""
+    bank, out = BankState(), []
+    for i in range(frames.shape[0]):
+        out.append(stream(frames[i], bank.entries.get("per"), bank.times, bank.mask("per")))
+        bank = append_and_consolidate(bank, {"per": frames[i].float()}, times[i], capacity=16,
+                                      masks={"per": masks[i]})
+    return torch.stack(out)
+
+
+def test_a_group_read_at_once_equals_frame_by_frame_reads_in_outputs_and_gradients():
+    torch.manual_seed(0)
+    g, b, n, d = 4, 3, 6, 16
+    seq, batched = MemoryStream(dim=d, heads=2), MemoryStream(dim=d, heads=2)
+    batched.load_state_dict(seq.state_dict())
+    frames = torch.randn(g, b, n, d)
+    times = torch.tensor([0.0, 25.0, 50.0, 75.0])[:, None].expand(g, b)
+    masks = torch.ones(g, b, n, dtype=torch.bool)
+    masks[0, 1, 3:] = False  # episode 1's second camera is missing on its first frame
+    masks[:2, 2] = False  # episode 2 has nothing valid in frames 0 and 1: frame 1 must pass through
+    x_seq, x_bat = frames.clone().requires_grad_(), frames.clone().requires_grad_()
+    want = _frame_by_frame(seq, x_seq, times, masks)
+    got = batched.read_earlier_frames(x_bat, times, masks)
+    torch.testing.assert_close(got, want)
+    torch.testing.assert_close(got[:2, 2], frames[:2, 2])
+    assert not torch.allclose(got[1:], frames[1:])  # frames with an earlier valid frame did read it
+    (want ** 2).sum().backward()
+    (got ** 2).sum().backward()
+    torch.testing.assert_close(x_bat.grad, x_seq.grad)  # the bank is detached: gradients reach only the readers
+    for (name, p_seq), p_bat in zip(seq.named_parameters(), batched.parameters(), strict=True):
+        torch.testing.assert_close(p_bat.grad, p_seq.grad, msg=name)
+
+
+def test_a_frame_read_at_once_sees_no_later_frame():
+    torch.manual_seed(0)
+    stream = MemoryStream(dim=8, heads=2)
+    frames, times = torch.randn(4, 1, 2, 8), torch.arange(4.0)[:, None]
+    changed = frames.clone()
+    changed[2] += 5.0
+    base, after = stream.read_earlier_frames(frames, times), stream.read_earlier_frames(changed, times)
+    torch.testing.assert_close(after[:2], base[:2])  # frames 0 and 1 come before frame 2
+    assert not torch.allclose(after[3], base[3])  # frame 3 remembers it

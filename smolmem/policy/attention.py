@@ -27,14 +27,17 @@ def attention(q: Tensor, k: Tensor, v: Tensor, key_mask: Tensor | None = None, c
     rep = h // kv_heads
     # (B, Hkv, rep * L, D): each key/value head serves its rep query heads without being copied
     scores = (q.reshape(b, kv_heads, rep * n, d) * d**-0.5) @ k.transpose(-1, -2)
-    scores = scores.float()
-    # a finite fill: a query with no valid key gets a uniform softmax (zeroed below) and finite gradients
-    hidden = torch.finfo(scores.dtype).min
+    # masks as a float32 bias: adding it casts the scores up and masks them in one pass over the largest tensor
+    # of the step; a finite fill gives a query with no valid key a uniform softmax (zeroed below), finite gradients
+    hidden = torch.finfo(torch.float32).min / 2
+    bias = None
     if causal:
         future = torch.ones(n, t, dtype=torch.bool, device=q.device).triu(1).repeat(rep, 1)
-        scores = scores.masked_fill(future, hidden)
+        bias = torch.zeros(future.shape, device=q.device).masked_fill(future, hidden)
     if key_mask is not None:
-        scores = scores.masked_fill(~key_mask[:, None, None, :], hidden)
+        keys = torch.zeros(key_mask.shape, device=q.device).masked_fill(~key_mask, hidden)[:, None, None, :]
+        bias = keys if bias is None else bias + keys
+    scores = scores.float() if bias is None else scores + bias
     out = scores.softmax(-1).to(v.dtype) @ v
     if key_mask is not None:  # as F.scaled_dot_product_attention: zeros where every key is masked
         out = out * key_mask.any(-1).to(out.dtype)[:, None, None, None]

@@ -51,10 +51,12 @@ class RetrievalBlock(nn.Module):
         self.ffn = nn.Sequential(nn.Linear(dim, 4 * dim), nn.GELU(), nn.Linear(4 * dim, dim))
 
     def forward(self, x: Tensor, keys: Tensor, values: Tensor, key_mask: Tensor | None) -> Tensor:
+        """x (R*B, N, D) reads keys/values (B, T, D): query row r*B + j reads bank j (R > 1: a group's frames)."""
         b, n, d = x.shape
-        h = self.heads
+        h, repeat = self.heads, b // keys.shape[0]
 
         def split(t: Tensor) -> Tensor:
+            t = t.repeat(repeat, 1, 1) if t.shape[0] != b else t  # project the bank once, then tile it
             return t.view(b, -1, h, d // h).transpose(1, 2)
 
         out = attention(split(self.q(x)), split(self.k(keys)), split(self.v(values)), key_mask)
@@ -119,6 +121,33 @@ class MemoryStream(nn.Module):
         if has_memory is not None:
             fused = torch.where(has_memory[:, None, None], fused, current)  # nothing valid yet: pass through
         return fused
+
+    def read_earlier_frames(self, current: Tensor, times: Tensor, token_mask: Tensor | None = None) -> Tensor:
+        """current (G, B, N, D): G frames of B episodes in order, times (G, B), token_mask (G, B, N) -> fused
+        (G, B, N, D), frame i reading a bank of frames 0..i-1 written unfused.
+
+        Equal to G `forward` calls with each frame appended between them while no consolidation happens
+        (G - 1 <= capacity), in one pass: the bank's keys and values are projected once, not once per frame.
+        """
+        g, b, n, d = current.shape
+        if g == 1:
+            return current
+        entries = current[:-1].detach().float().transpose(0, 1)  # (B, G-1, N, D), as append_and_consolidate stores
+        keys, values = self.keys_values(entries, times[:-1].T)
+        t = (g - 1) * n
+        tokens = (torch.ones(b, t, dtype=torch.bool, device=current.device) if token_mask is None
+                  else token_mask[:-1].bool().transpose(0, 1).reshape(b, t))
+        key_frame = torch.arange(g - 1, device=current.device).repeat_interleave(n)  # (T,)
+        earlier = key_frame[None, :] < torch.arange(1, g, device=current.device)[:, None]  # (G-1 readers, T)
+        key_mask = (earlier[:, None, :] & tokens[None]).reshape((g - 1) * b, t)
+        has_memory = key_mask.any(dim=1)
+        key_mask = key_mask | ~has_memory[:, None]
+        readers = current[1:].reshape((g - 1) * b, n, d)
+        x = readers
+        for block in self.blocks:
+            x = block(x, keys, values, key_mask)
+        fused = torch.where(has_memory[:, None, None], self.fusion(readers, x), readers)
+        return torch.cat([current[:1], fused.view(g - 1, b, n, d)])  # frame 0: an empty bank passes it through
 
 
 @dataclass

@@ -99,6 +99,20 @@ class SmolMemModel(nn.Module):
                features: Tensor | None = None) -> PrefixEncoding:
         return self.backbone.encode(images, camera_mask, self.state_proj(state), lang_ids, lang_mask, features=features)
 
+    def _stream_tokens(self, enc: PrefixEncoding) -> tuple[Tensor, Tensor, Tensor]:
+        """The perceptual (B, C*64, d) and cognitive (B, 1, d) tokens of each frame, and the perceptual mask."""
+        per = self.per_in(enc.visual_features.flatten(1, 2).float())
+        return per, self.cog_in(enc.cognitive)[:, None], perceptual_mask(enc.camera_mask)
+
+    def _extra_tokens(self, enc: PrefixEncoding, per_fused: Tensor, cog_fused: Tensor, per_mask: Tensor
+                      ) -> tuple[Tensor, Tensor]:
+        """Join the imagined tokens to the perceptual stream; the expert's extra tokens and their mask."""
+        if self.config.use_world_model:
+            imagined = enc.imagined if enc.imagined is not None else self.imagine(enc)
+            per_fused = self.imagination(per_fused, imagined.float(), per_mask)
+        ones = torch.ones(per_mask.shape[0], 1, dtype=torch.bool, device=per_mask.device)
+        return torch.cat([per_fused, cog_fused], dim=1), torch.cat([per_mask, ones], dim=1)
+
     def memory_step(self, enc: PrefixEncoding, bank: BankState, t: Tensor
                     ) -> tuple[Tensor | None, Tensor | None, BankState]:
         """Retrieve from the bank of earlier frames, fuse, imagine; return the expert's extra tokens and the
@@ -107,9 +121,7 @@ class SmolMemModel(nn.Module):
             return None, None, bank
         cfg = self.config
         b = enc.cognitive.shape[0]
-        per_mask = perceptual_mask(enc.camera_mask)
-        per = self.per_in(enc.visual_features.flatten(1, 2).float())
-        cog = self.cog_in(enc.cognitive)[:, None]
+        per, cog, per_mask = self._stream_tokens(enc)
         per_fused, cog_fused = per, cog
         if hasattr(self, "per_memory"):
             per_fused = self.per_memory(per, bank.entries.get("per"), bank.times, bank.mask("per"))
@@ -123,12 +135,29 @@ class SmolMemModel(nn.Module):
             masks = {"per": per_mask, "cog": torch.ones(b, 1, dtype=torch.bool, device=per.device)}
             bank = append_and_consolidate(bank, written, t, cfg.memory_capacity, cfg.memory_consolidation,
                                           masks={k: masks[k] for k in written})
-        if cfg.use_world_model:
-            imagined = enc.imagined if enc.imagined is not None else self.imagine(enc)
-            per_fused = self.imagination(per_fused, imagined.float(), per_mask)
-        extra = torch.cat([per_fused, cog_fused], dim=1)
-        extra_mask = torch.cat([per_mask, torch.ones(b, 1, dtype=torch.bool, device=per.device)], dim=1)
+        extra, extra_mask = self._extra_tokens(enc, per_fused, cog_fused, per_mask)
         return extra, extra_mask, bank
+
+    def reads_group_at_once(self, frames: int) -> bool:
+        """Whether `memory_group` equals `frames` memory steps: the bank stores unfused tokens and holds the
+        whole group without consolidating."""
+        cfg = self.config
+        return not cfg.memory_on or (not cfg.memory_write_fused and frames - 1 <= cfg.memory_capacity)
+
+    def memory_group(self, enc: PrefixEncoding, times: Tensor) -> tuple[Tensor | None, Tensor | None]:
+        """The extra tokens of G frames of B episodes at once (frame-major rows, times (G, B)), frame i reading the
+        bank of frames 0..i-1: what G `memory_step`s give when `reads_group_at_once(G)`, in one pass."""
+        if not self.uses_extra:
+            return None, None
+        g, b = times.shape
+        per, cog, per_mask = self._stream_tokens(enc)
+        per_fused, cog_fused = per, cog
+        if hasattr(self, "per_memory"):
+            per_fused = self.per_memory.read_earlier_frames(per.unflatten(0, (g, b)), times,
+                                                            per_mask.unflatten(0, (g, b))).flatten(0, 1)
+        if hasattr(self, "cog_memory"):
+            cog_fused = self.cog_memory.read_earlier_frames(cog.unflatten(0, (g, b)), times).flatten(0, 1)
+        return self._extra_tokens(enc, per_fused, cog_fused, per_mask)
 
     @torch.no_grad()
     def imagine(self, enc: PrefixEncoding) -> Tensor:
@@ -370,19 +399,22 @@ class SmolMemPolicy(PreTrainedPolicy):
 
     def _group_losses(self, enc: PrefixEncoding, now: Tensor, actions: Tensor, action_pad: Tensor,
                       frame_valid: Tensor, b: int, g: int) -> Tensor:
-        """Flow loss of every frame (B, G): the bank is built frame by frame, then the expert runs once over all
-        B*G frames (frame-major rows), which is cheaper on a CPU than G small passes."""
+        """Flow loss of every frame (B, G): each frame reads the bank of the frames before it (all frames in one
+        pass where that is exact, else frame by frame), then the expert runs once over all B*G frames
+        (frame-major rows), which is cheaper on a CPU than G small passes."""
         offsets, n = self.config.group_offsets, self.config.chunk_size
         enc = _select(enc, torch.cat([torch.arange(b, device=now.device) * g + i for i in range(g)]))  # frame-major
-        bank, extras, extra_masks = BankState(), [], []
-        for i, off in enumerate(offsets):  # frame i is rows i*b:(i+1)*b, a view
-            extra, extra_mask, bank = self.model.memory_step(_select(enc, slice(i * b, (i + 1) * b)), bank,
-                                                             (now + off).clamp(min=0))
-            extras.append(extra)
-            extra_masks.append(extra_mask)
-        has_extra = extras[0] is not None
-        ctx = self.model.context(enc, torch.cat(extras) if has_extra else None,
-                                 torch.cat(extra_masks) if has_extra else None)
+        times = torch.stack([(now + off).clamp(min=0) for off in offsets])  # (G, B)
+        if self.model.reads_group_at_once(g):
+            extra, extra_mask = self.model.memory_group(enc, times)
+        else:  # frame by frame: consolidation or fused writes make each frame's bank depend on the one before
+            bank, extras, extra_masks = BankState(), [], []
+            for i in range(g):  # frame i is rows i*b:(i+1)*b, a view
+                e, m, bank = self.model.memory_step(_select(enc, slice(i * b, (i + 1) * b)), bank, times[i])
+                extras.append(e)
+                extra_masks.append(m)
+            extra, extra_mask = (torch.cat(extras), torch.cat(extra_masks)) if extras[0] is not None else (None, None)
+        ctx = self.model.context(enc, extra, extra_mask)
         starts = [off - offsets[0] for off in offsets]
         chunks = torch.cat([actions[:, s:s + n] for s in starts])
         pads = torch.cat([action_pad[:, s:s + n] | ~frame_valid[:, i:i + 1] for i, s in enumerate(starts)])

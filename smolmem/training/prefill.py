@@ -42,10 +42,29 @@ SHARED_CACHE_ENV = "SMOLMEM_PREFIX_CACHE_DIR"
 
 
 class _ReaderWithoutVideos(DatasetReader):
-    """A DatasetReader whose items carry no camera frames (their prefixes are cached in the policy)."""
+    """A DatasetReader whose items carry no camera frames (their prefixes are cached in the policy) and whose
+    delta-timestamp windows are read from in-memory columns.
+
+    LeRobot reads each window through the Arrow table, ~6 ms per item; in the data-loader worker that competes
+    with the training step for the same two cores. The columns (states, actions) are a few MB.
+    """
+
+    _columns: dict[str, torch.Tensor] | None = None
 
     def _query_videos(self, query_timestamps: dict[str, list[float]], ep_idx: int) -> dict[str, torch.Tensor]:
         return {}
+
+    def _get_query_timestamps(self, current_ts: float, query_indices: dict[str, list[int]] | None = None
+                              ) -> dict[str, list[float]]:
+        return {}  # only the videos' frames are looked up by timestamp, and no video is read
+
+    def _query_hf_dataset(self, query_indices: dict[str, list[int]]) -> dict:
+        if self._columns is None:  # once per data-loader worker
+            self._columns = {key: torch.stack(list(self.hf_dataset[key])) for key in query_indices
+                             if key not in self._meta.video_keys}
+        rel = self._absolute_to_relative_idx
+        return {key: self._columns[key][q if rel is None else [rel[i] for i in q]]
+                for key, q in query_indices.items() if key in self._columns}
 
 
 class PrefixCachedDataset(LeRobotDataset):
