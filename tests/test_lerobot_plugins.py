@@ -145,6 +145,12 @@ def test_lerobot_train_smolmem_then_eval_in_the_twin(cue_dataset, tmp_path):
           f"--output_dir={out}", "--save_freq=2"], cwd=tmp_path)
     ckpt = out / "checkpoints" / "last" / "pretrained_model"
     assert json.loads((ckpt / "config.json").read_text())["type"] == "smolmem"
+    assert json.loads((ckpt / "train_config.json").read_text())["optimizer"]["type"] == "smolmem_adamw"
+    # plain lerobot-train resumes it, SmolMem's optimizer config and state included
+    _run([str(BIN / "lerobot-train"), f"--config_path={ckpt / 'train_config.json'}", "--resume=true", "--steps=4"],
+         cwd=tmp_path)
+    assert (out / "checkpoints" / "000004" / "pretrained_model").is_dir()
+    ckpt = out / "checkpoints" / "last" / "pretrained_model"
     eval_out = tmp_path / "eval"
     _run([str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", "--env.type=smolmem", "--env.task=SO101CueRecall-v0",
           "--env.image_size=64", "--eval.n_episodes=1", "--eval.batch_size=1", "--policy.device=cpu",

@@ -421,3 +421,21 @@ def test_frozen_world_model_tokens_are_cached_with_the_prefix_and_keep_the_loss(
     uncached.load_state_dict(policy.state_dict())
     torch.manual_seed(1)
     torch.testing.assert_close(uncached.forward(batch)[0], first, atol=2e-2, rtol=0)
+
+
+def test_the_optimizer_preset_is_fused_adamw_and_steps_as_plain_adamw():
+    policy = make_policy()
+    fused = policy.config.get_optimizer_preset().build(policy.get_optim_params())
+    assert isinstance(fused, torch.optim.AdamW) and fused.defaults["fused"]
+    params = list(policy.get_optim_params())
+    copies = [p.detach().clone().requires_grad_() for p in params]
+    kw = {k: fused.defaults[k] for k in ("lr", "betas", "eps", "weight_decay")}
+    plain = torch.optim.AdamW(copies, **kw)
+    for _ in range(3):
+        for p, c in zip(params, copies, strict=True):
+            p.grad = torch.randn_like(p)
+            c.grad = p.grad.clone()
+        fused.step()
+        plain.step()
+    for p, c in zip(params, copies, strict=True):
+        torch.testing.assert_close(p, c)
