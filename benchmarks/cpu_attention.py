@@ -3,10 +3,11 @@
     .venv/bin/python benchmarks/cpu_attention.py [--steps 10]
 
 `smolmem.policy.attention.attention` writes attention out as two matrix products and a float32 softmax on
-CPU. This times the training step (memory on: batch 8 x group 4; memory off: batch 32; every frame cached,
-world model off, bf16 autocast, AdamW) and one 50-action chunk at inference (batch 1, bf16 weights, full
-bank) with it and with `F.scaled_dot_product_attention`, alternating the two in one process so the
-machine's noise hits both alike.
+CPU, its masks added as one float32 bias; "masked_fill" is how it masked until 2026-12-14. This times the
+training step (memory on: batch 8 x group 4; memory off: batch 32; every frame cached, world model off,
+bf16 autocast, the preset's fused AdamW) and one 50-action chunk at inference (batch 1, bf16 weights, full
+bank) with each and with `F.scaled_dot_product_attention`, alternating them in one process so the
+machine's noise hits all alike.
 """
 
 from __future__ import annotations
@@ -34,7 +35,26 @@ def fused(q, k, v, key_mask=None, causal=False):
     return F.scaled_dot_product_attention(q, k, v, attn_mask=mask, is_causal=causal, enable_gqa=q.shape[1] != k.shape[1])
 
 
-KERNELS = {"fused SDPA": fused, "written out": attention}
+def masked_fill_scores(q, k, v, key_mask=None, causal=False):
+    """The written-out attention until 2026-12-14: float32 scores, then masks by masked_fill (two more passes)."""
+    if not torch.is_grad_enabled():
+        return fused(q, k, v, key_mask, causal)
+    b, h, n, d = q.shape
+    kv_heads, t = k.shape[1], k.shape[2]
+    rep = h // kv_heads
+    scores = ((q.reshape(b, kv_heads, rep * n, d) * d**-0.5) @ k.transpose(-1, -2)).float()
+    hidden = torch.finfo(scores.dtype).min
+    if causal:
+        scores = scores.masked_fill(torch.ones(n, t, dtype=torch.bool).triu(1).repeat(rep, 1), hidden)
+    if key_mask is not None:
+        scores = scores.masked_fill(~key_mask[:, None, None, :], hidden)
+    out = scores.softmax(-1).to(v.dtype) @ v
+    if key_mask is not None:
+        out = out * key_mask.any(-1).to(out.dtype)[:, None, None, None]
+    return out.reshape(b, h, n, d)
+
+
+KERNELS = {"fused SDPA": fused, "masked_fill": masked_fill_scores, "written out": attention}
 
 
 def use(kernel: Callable) -> None:
@@ -67,7 +87,7 @@ def alternate(fn: Callable[[], None], steps: int) -> dict[str, float]:
 
 def train_row(use_memory: bool, steps: int) -> dict:
     policy = demo_policy(use_memory).train()
-    opt = torch.optim.AdamW(policy.get_optim_params(), lr=1e-4)
+    opt = policy.config.get_optimizer_preset().build(policy.get_optim_params())
     batch = training_batch(policy, 8 if use_memory else 32)
 
     def step() -> None:
@@ -98,8 +118,9 @@ def inference_row(steps: int) -> dict:
 
 
 def _cells(med: dict[str, float]) -> dict:
-    a, b = med["fused SDPA"], med["written out"]
-    return {"fused_s": round(a, 4), "written_out_s": round(b, 4), "ratio": round(b / a, 3)}
+    a, m, b = med["fused SDPA"], med["masked_fill"], med["written out"]
+    return {"fused_s": round(a, 4), "masked_fill_s": round(m, 4), "written_out_s": round(b, 4),
+            "ratio": round(b / a, 3), "ratio_to_masked_fill": round(b / m, 3)}
 
 
 def main() -> None:
@@ -110,9 +131,11 @@ def main() -> None:
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     rows = [train_row(True, args.steps), train_row(False, args.steps), inference_row(args.steps)]
-    print("| median of", args.steps, "| fused SDPA (s) | written out (s) | ratio |\n|---|---|---|---|")
+    print("| median of", args.steps, "| fused SDPA (s) | masked_fill (s) | written out (s) | ratio to fused | "
+          "ratio to masked_fill |\n|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['row']} | {r['fused_s']} | {r['written_out_s']} | {r['ratio']} |")
+        print(f"| {r['row']} | {r['fused_s']} | {r['masked_fill_s']} | {r['written_out_s']} | {r['ratio']} | "
+              f"{r['ratio_to_masked_fill']} |")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     meta = {"threads": args.threads, "steps": args.steps, "load_avg": os.getloadavg(), "torch": torch.__version__,
             "config": "nano-cpu: 128 px, 2 LM layers, group 4 x stride 25, bf16 autocast, frozen connector"}

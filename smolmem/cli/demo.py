@@ -18,7 +18,7 @@ def add_parser(sub) -> None:
     p.add_argument("--budget-minutes", type=float, default=None,
                    help="scale data, training and evaluation to about this many minutes (default plan: ~25)")
     p.add_argument("--steps", type=int, default=None,
-                   help="training steps per variant, keeping the default data (default 1100, ~24 min; "
+                   help="training steps per variant, keeping the default data (default 1300, ~23 min; "
                         "docs/results.md has the success at other step counts)")
     p.add_argument("--world-model", action="store_true",
                    help="also train the world model and use its imagination (~60%% slower policy steps on a CPU)")

@@ -31,12 +31,12 @@ PREFIX_CACHE = "prefix_cache"  # removed once every variant is trained
 # Seconds measured on the reference machine (2 cores, nothing else running; the machine's speed varies by
 # ~10%), for the plan and its estimates. The first training run encodes every frame's frozen prefix before
 # its steps and saves it (smolmem.training.prefill); the others read it back.
-RECORD_S_PER_EPISODE = {"CueRecall": 1.45, "PickPlace": 1.85}
+RECORD_S_PER_EPISODE = {"CueRecall": 1.5, "PickPlace": 1.9}
 FRAMES_PER_EPISODE = {"CueRecall": 114, "PickPlace": 141}
 TRAIN_START_S = 20
-PREFILL_S_PER_FRAME = 0.012
+PREFILL_S_PER_FRAME = 0.013
 PREFIX_SHARE_S_PER_FRAME = 0.0012  # writing the encoded prefixes, or reading them back
-STEP_S = {"smolmem": 0.50, "memory_off": 0.31}  # two runs: 0.47 / 0.29 and, in a slower hour, 0.53 / 0.34
+STEP_S = {"smolmem": 0.42, "memory_off": 0.23}  # 1300-step run of 2026-12-14: 0.414 / 0.223
 WORLD_MODEL_STEP_S = 0.45
 WORLD_MODEL_SLOWDOWN = 1.6
 EVAL_S_PER_EPISODE = {"CueRecall": 1.8, "PickPlace": 2.5}
@@ -57,7 +57,7 @@ class DemoPlan:
     # policy fits them by memorising layouts, and memory on and off both stay near chance (docs/results.md).
     episodes: dict[str, int] = field(default_factory=lambda: {"CueRecall": 75, "PickPlace": 25})
     cue_cycle: bool = True
-    steps: int = 1100  # 23.5 min here (26 min at 1200 steps in a slow hour; docs/results.md)
+    steps: int = 1300  # 22.5 min here, ~25 in an hour 10% slower (docs/results.md)
     # The world model's imagination made policy training ~60% slower on a 2-core CPU (Conveyor: 13.4 against
     # 8.5 min, measured before its tokens were cached with the prefix), which does not fit the default 25
     # minutes: on with --world-model.
