@@ -63,8 +63,8 @@ class DemoPlan:
     # minutes: on with --world-model.
     world_model: bool = False
     world_model_steps: int = 100
-    batch_size: int = 8
-    group_size: int = 4
+    batch_size: int = 7  # x group 5 = 35 frames a step, about the cost of 8 x 4 (memory reads grow with G)
+    group_size: int = 5
     eval_episodes: int = 30
     eval_workers: int = 2
     videos: int = 1
@@ -177,7 +177,7 @@ class Demo:
 
     def _train_args(self, steps: int) -> list[str]:
         return [f"--dataset.repo_id={REPO_ID}", f"--dataset.root={self.out / 'dataset'}", *BASE_ARGS,
-                *preset_args("nano-cpu"),
+                *preset_args("nano-cpu"), f"--policy.memory_group_size={self.plan.group_size}",
                 f"--steps={steps}", f"--save_freq={steps if self.plan.quick else max(1, steps // 4)}",
                 f"--log_freq={max(1, min(25, steps // 8))}",
                 f"--policy.scheduler_warmup_steps={max(1, steps // 30)}", f"--policy.scheduler_decay_steps={steps}"]

@@ -7,11 +7,12 @@ from smolmem.errors import SmolMemError
 PRESETS: dict[str, list[str]] = {
     # The CPU recipe the demo trains, measured on a 2-core machine (docs/results.md): nano at 128 px (the
     # stride-16 8x8 grid), 2 language-model layers, frozen connector with cached prefixes, bf16 autocast,
-    # groups of 4 frames 25 apart (75 frames span CueRecall's cue-to-release gap), a 50-action chunk every
-    # 25 steps with a memory write at each (matching the training groups).
+    # groups of 5 frames 25 apart (a 100-frame span: every frame of a CueRecall demonstration after the
+    # release still has the cue in its group), a 50-action chunk every 25 steps with a memory write at each
+    # (matching the training groups).
     "nano-cpu": [
         "--policy.backbone=nano", "--policy.image_size=128", "--policy.vlm_layers=2",
-        "--policy.memory_group_size=4", "--policy.memory_group_stride=25", "--policy.n_action_steps=25",
+        "--policy.memory_group_size=5", "--policy.memory_group_stride=25", "--policy.n_action_steps=25",
         "--policy.observe_every=25", "--policy.cache_vision_features=true", "--policy.freeze_connector=true",
         "--policy.use_amp=true", "--policy.inference_dtype=bfloat16", "--policy.optimizer_lr=4e-4",
         "--policy.scheduler_decay_lr=4e-5", "--num_workers=1",
