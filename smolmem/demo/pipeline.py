@@ -36,7 +36,7 @@ FRAMES_PER_EPISODE = {"CueRecall": 114, "PickPlace": 141}
 TRAIN_START_S = 20
 PREFILL_S_PER_FRAME = 0.013
 PREFIX_SHARE_S_PER_FRAME = 0.0012  # writing the encoded prefixes, or reading them back
-STEP_S = {"smolmem": 0.42, "memory_off": 0.23}  # 1300-step run of 2026-12-14: 0.414 / 0.223
+STEP_S = {"smolmem": 0.42, "memory_off": 0.23}  # 1300-step runs of 2026-12-14: 0.414 / 0.223, faster hour 0.374 / 0.173
 WORLD_MODEL_STEP_S = 0.45
 WORLD_MODEL_SLOWDOWN = 1.6
 EVAL_S_PER_EPISODE = {"CueRecall": 1.8, "PickPlace": 2.5}
@@ -57,7 +57,7 @@ class DemoPlan:
     # policy fits them by memorising layouts, and memory on and off both stay near chance (docs/results.md).
     episodes: dict[str, int] = field(default_factory=lambda: {"CueRecall": 75, "PickPlace": 25})
     cue_cycle: bool = True
-    steps: int = 1300  # 22.5 min here, ~25 in an hour 10% slower (docs/results.md)
+    steps: int = 1300  # 18.5-22.5 min here, ~25 in an hour 10% slower than the slower (docs/results.md)
     # The world model's imagination made policy training ~60% slower on a 2-core CPU (Conveyor: 13.4 against
     # 8.5 min, measured before its tokens were cached with the prefix), which does not fit the default 25
     # minutes: on with --world-model.
