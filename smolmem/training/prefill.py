@@ -51,12 +51,9 @@ class _ReaderWithoutVideos(DatasetReader):
 
     _columns: dict[str, torch.Tensor] | None = None
 
-    def _query_videos(self, query_timestamps: dict[str, list[float]], ep_idx: int) -> dict[str, torch.Tensor]:
-        return {}
-
     def _get_query_timestamps(self, current_ts: float, query_indices: dict[str, list[int]] | None = None
                               ) -> dict[str, list[float]]:
-        return {}  # only the videos' frames are looked up by timestamp, and no video is read
+        return {}  # only video frames are looked up by timestamp: with none asked for, no video is decoded
 
     def _query_hf_dataset(self, query_indices: dict[str, list[int]]) -> dict:
         if self._columns is None:  # once per data-loader worker
