@@ -3,8 +3,9 @@
     .venv/bin/python benchmarks/pick_place_trace.py CHECKPOINT [--episodes 10] [--out FILE.json]
 
 Runs held-out seeds from 100000 exactly as `smolmem eval` does (one worker) and prints, per episode, how
-close the TCP came to the named cube and to the distractor (in the table plane), its height there, how far
-the gripper closed and how high the cube was lifted.
+close the TCP came to the named cube and to the distractor (in the table plane), its height there, how low
+it went and how far from the cube (in the plane) it was then, how far the gripper closed and how high the
+cube was lifted. A low TCP far from the cube is an aim error; a high TCP above it, a descent error.
 """
 
 from __future__ import annotations
@@ -60,17 +61,20 @@ def main() -> None:
         to_cube = np.linalg.norm(tcp[:, :2] - cube0[:2], axis=1)
         to_distractor = np.linalg.norm(tcp[:, :2] - distractor0[:2], axis=1)
         closest = int(to_cube.argmin())
+        lowest = int(tcp[:, 2].argmin())
         rows.append({"seed": seed, "success": bool(out["success"].any()),
                      "closest_to_cube_m": round(float(to_cube.min()), 3),
                      "tcp_height_there_m": round(float(tcp[closest, 2]), 3),
                      "closest_to_distractor_m": round(float(to_distractor.min()), 3),
+                     "lowest_tcp_m": round(float(tcp[lowest, 2]), 3),
+                     "cube_miss_at_lowest_m": round(float(to_cube[lowest]), 3),
                      "gripper_min": round(float(min(t[3] for t in trace)), 1),
                      "cube_max_height_m": round(float(max(t[1][2] for t in trace)), 3)})
     env.close()
     keys = list(rows[0])
-    print(" ".join(f"{k:>24s}" for k in keys))
+    print(" ".join(f"{k:>22s}" for k in keys))
     for r in rows:
-        print(" ".join(f"{r[k]!s:>24s}" for k in keys))
+        print(" ".join(f"{r[k]!s:>22s}" for k in keys))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"checkpoint": args.checkpoint, "rows": rows}, indent=2))
     print(f"wrote {args.out}")

@@ -155,3 +155,25 @@ def test_vector_env_exposes_instruction_and_time_limit_as_lerobot_reads_them():
     assert list(envs.call("task_description")) == list(envs.call("task"))
     assert envs.call("_max_episode_steps")[0] == 10 + 60 + 90
     envs.close()
+
+
+def test_ctrl_c_inside_the_gl_binding_is_a_keyboard_interrupt(monkeypatch):
+    import ctypes
+
+    env = TwinEnv(task="CueRecall", image_size=64)
+    env.reset(seed=0)
+
+    def interrupted():  # what ctypes raises when SIGINT arrives during an EGL call (seen in a recording)
+        raise ctypes.ArgumentError("argument 2: KeyboardInterrupt: ")
+
+    monkeypatch.setattr(env._renderer, "render", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        env.render_camera("top")
+
+    def broken():
+        raise ctypes.ArgumentError("argument 1: TypeError: wrong type")
+
+    monkeypatch.setattr(env._renderer, "render", broken)
+    with pytest.raises(ctypes.ArgumentError):
+        env.render_camera("top")
+    env.close()

@@ -439,3 +439,39 @@ def test_the_optimizer_preset_is_fused_adamw_and_steps_as_plain_adamw():
         plain.step()
     for p, c in zip(params, copies, strict=True):
         torch.testing.assert_close(p, c)
+
+
+def test_visual_tokens_know_their_grid_cell_and_older_checkpoints_load_as_saved(tmp_path):
+    import json
+
+    from smolmem.policy.backbone import TOKENS_PER_FRAME
+
+    def prefix_tokens(policy):
+        # every cell of both cameras shows the same features: only the grid position can tell tokens apart
+        backbone = policy.model.backbone
+        features = torch.ones(1, 2, TOKENS_PER_FRAME, backbone.feature_dim)
+        enc = backbone.encode(None, torch.ones(1, 2, dtype=torch.bool), torch.zeros(1, backbone.hidden),
+                              lang(1)[OBS_LANGUAGE_TOKENS], lang(1)[OBS_LANGUAGE_ATTENTION_MASK], features=features)
+        return enc.layer_kv[0][1][0, :, :TOKENS_PER_FRAME]  # first layer's values of camera 1's cells
+
+    values = prefix_tokens(make_policy(vision_positions=True))
+    assert (values[:, 0] - values[:, 63]).abs().max() > 1e-3  # opposite corners differ
+    flat = prefix_tokens(make_policy(vision_positions=False))
+    torch.testing.assert_close(flat[:, 0], flat[:, 63])
+    # a checkpoint written before vision_positions existed (format 1, no such key) loads without them
+    old = make_policy(vision_positions=False, prefix_self_attn=False)
+    old.save_pretrained(tmp_path / "old")
+    cfg = json.loads((tmp_path / "old" / "config.json").read_text())
+    del cfg["vision_positions"], cfg["prefix_self_attn"]
+    # a config that asks for parts the weights lack: a clear error, no part left at random
+    (tmp_path / "old" / "config.json").write_text(json.dumps({**cfg, "vision_positions": True}))
+    with pytest.raises(SmolMemError, match="do not match its SmolMem config: size mismatch for model.backbone.connector"):
+        SmolMemPolicy.from_pretrained(tmp_path / "old")
+    (tmp_path / "old" / "config.json").write_text(json.dumps({**cfg, "prefix_self_attn": True}))
+    with pytest.raises(SmolMemError, match=r"missing \['model.expert.layers.0.prefix_k.weight'"):
+        SmolMemPolicy.from_pretrained(tmp_path / "old")
+    cfg["checkpoint_format"] = 1
+    (tmp_path / "old" / "config.json").write_text(json.dumps(cfg))
+    loaded = SmolMemPolicy.from_pretrained(tmp_path / "old")
+    assert loaded.config.vision_positions is False and loaded.config.prefix_self_attn is False
+    torch.testing.assert_close(loaded.model.backbone.connector.weight, old.model.backbone.connector.weight)

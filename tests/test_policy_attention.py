@@ -40,3 +40,20 @@ def test_attention_without_gradients_is_the_fused_kernel() -> None:
     q, k = torch.randn(2, 4, 3, 8), torch.randn(2, 2, 6, 8)
     with torch.no_grad():
         assert torch.equal(attention(q, k, k), _fused(q, k, k, None, False))
+
+
+def test_causal_attention_after_a_prefix_sees_the_prefix_and_no_later_token() -> None:
+    torch.manual_seed(0)
+    q = torch.randn(2, 4, 5, 8, requires_grad=True)
+    k = torch.randn(2, 2, 3 + 5, 8, requires_grad=True)  # 3 prefix keys, then the queries' own 5
+    v = torch.randn(2, 2, 3 + 5, 8, requires_grad=True)
+    key_mask = torch.tensor([[1, 0, 1] + [1] * 5, [1] * 8], dtype=torch.bool)
+    seen = torch.ones(5, 8, dtype=torch.bool).tril(3)  # query i: every prefix key and its own keys 0..i
+    ref = F.scaled_dot_product_attention(q, k, v, attn_mask=key_mask[:, None, None, :] & seen, enable_gqa=True)
+    out = attention(q, k, v, key_mask, causal=True)
+    assert torch.allclose(out, ref, atol=1e-5)
+    with torch.no_grad():
+        assert torch.allclose(attention(q, k, v, key_mask, causal=True), ref, atol=1e-5)
+    w = torch.randn_like(out)
+    (grad_k,) = torch.autograd.grad((out * w)[:, :, :2].sum(), (k,))
+    assert grad_k[:, :, :3].abs().sum() > 0 and grad_k[:, :, 3 + 2:].abs().max() == 0  # no query 0-1 reads key 2+

@@ -64,3 +64,20 @@ def test_cached_context_matches_recomputation_across_denoising_steps():
 def test_layers_interleave_self_and_cross_attention():
     expert = _expert(layers=6)
     assert [layer.cross for layer in expert.layers] == [False, True, False, True, False, True]
+
+
+def test_self_attention_layers_read_their_prefix_layer():
+    from dataclasses import replace
+
+    torch.manual_seed(0)
+    s = ExpertShape(width=48, layers=2, heads=4, kv_heads=2, head_dim=16, ffn=96, context_kv_dim=32, extra_dim=24,
+                    prefix_self_attn=True)  # one self-attention layer, one cross-attention layer (the nano-cpu shape)
+    expert = ActionExpert(s, action_dim=6, chunk_size=10).eval()
+    kv, mask = _prefix(layers=2)
+    x, t = torch.randn(2, 10, 6), torch.full((2,), 0.4)
+    out = expert(x, t, expert.build_context(kv, mask))
+    changed = [(kv[0][0] + torch.randn_like(kv[0][0]), kv[0][1] + torch.randn_like(kv[0][1])), kv[1]]
+    assert not torch.allclose(out, expert(x, t, expert.build_context(changed, mask)))
+    torch.manual_seed(0)
+    plain = ActionExpert(replace(expert.s, prefix_self_attn=False), action_dim=6, chunk_size=10).eval()
+    torch.testing.assert_close(plain(x, t, plain.build_context(kv, mask)), plain(x, t, plain.build_context(changed, mask)))

@@ -16,14 +16,19 @@ from torch import Tensor
 def attention(q: Tensor, k: Tensor, v: Tensor, key_mask: Tensor | None = None, causal: bool = False) -> Tensor:
     """q (B, H, L, D), k/v (B, Hkv, T, D) with H a multiple of Hkv, key_mask (B, T) bool -> (B, H, L, D).
 
-    Query head h reads key/value head h // (H // Hkv), as in grouped-query attention.
+    Query head h reads key/value head h // (H // Hkv), as in grouped-query attention. `causal`: the last L
+    keys are the queries' own, each query seeing those up to itself; any T - L keys before them (a prefix)
+    every query sees.
     """
-    if q.device.type != "cpu" or not torch.is_grad_enabled():
-        mask = None if key_mask is None else key_mask[:, None, None, :]
-        return F.scaled_dot_product_attention(q, k, v, attn_mask=mask, is_causal=causal,
-                                              enable_gqa=q.shape[1] != k.shape[1])
     b, h, n, d = q.shape
     kv_heads, t = k.shape[1], k.shape[2]
+    if q.device.type != "cpu" or not torch.is_grad_enabled():
+        mask = None if key_mask is None else key_mask[:, None, None, :]
+        if causal and t != n:  # is_causal aligns the mask top-left; the prefix needs it bottom-right
+            seen = torch.ones(n, t, dtype=torch.bool, device=q.device).tril(t - n)
+            mask, causal = seen if mask is None else mask & seen, False
+        return F.scaled_dot_product_attention(q, k, v, attn_mask=mask, is_causal=causal,
+                                              enable_gqa=q.shape[1] != k.shape[1])
     rep = h // kv_heads
     # (B, Hkv, rep * L, D): each key/value head serves its rep query heads without being copied
     scores = (q.reshape(b, kv_heads, rep * n, d) * d**-0.5) @ k.transpose(-1, -2)
@@ -32,7 +37,7 @@ def attention(q: Tensor, k: Tensor, v: Tensor, key_mask: Tensor | None = None, c
     hidden = torch.finfo(torch.float32).min / 2
     bias = None
     if causal:
-        future = torch.ones(n, t, dtype=torch.bool, device=q.device).triu(1).repeat(rep, 1)
+        future = torch.ones(n, t, dtype=torch.bool, device=q.device).triu(1 + t - n).repeat(rep, 1)
         bias = torch.zeros(future.shape, device=q.device).masked_fill(future, hidden)
     if key_mask is not None:
         keys = torch.zeros(key_mask.shape, device=q.device).masked_fill(~key_mask, hidden)[:, None, None, :]

@@ -5,6 +5,8 @@ rest of the policy needs: the prefix keys/values of each kept language-model lay
 expert's cross-attention), 64 visual tokens per camera frame (the perceptual stream and the world
 model's distillation targets) and one cognitive token (the hidden state of the last instruction
 token, which has seen the images and the instruction). Prefix order: images, state, instruction.
+CNN features do not say where in the image a token sits; with `vision_positions` nano and tiny feed the
+connector each token's grid cell as well (`grid_positions`).
 
 - `tiny`: random weights, for unit tests.
 - `nano`: EfficientNet-Lite0 (ImageNet) whose 8x8 grid at 256 px gives 64 tokens, and SmolLM2-135M-
@@ -37,11 +39,28 @@ class PrefixEncoding:
     imagined: Tensor | None = None  # (B, C*64, feature_dim): the frozen world model's tokens, when cached
 
 
+def grid_positions(side: int = 8, frequencies: int = 4) -> Tensor:
+    """(side * side, 4 * frequencies): sines and cosines of each token's column and row, in raster order."""
+    coords = torch.linspace(-1.0, 1.0, side)
+    angles = coords[:, None] * (torch.pi / 2 * 2.0 ** torch.arange(frequencies))[None]  # (side, F)
+    per_axis = torch.cat([angles.sin(), angles.cos()], dim=1)  # (side, 2F)
+    rows = per_axis[:, None].expand(side, side, -1)
+    cols = per_axis[None, :].expand(side, side, -1)
+    return torch.cat([cols, rows], dim=-1).reshape(side * side, -1)
+
+
 class Backbone(nn.Module, abc.ABC):
     """Shared prefix logic; subclasses provide `vision_features`, `connector`, `lm` and `tokenizer`."""
 
     feature_dim: int
     lm: nn.Module
+    position_dim: int = 0  # > 0: the connector also sees where each token sits (`grid_positions`)
+
+    def _add_grid_positions(self, enabled: bool) -> None:
+        """CNN features carry no explicit position (SigLIP's do): give the connector each token's grid cell."""
+        positions = grid_positions() if enabled else torch.zeros(TOKENS_PER_FRAME, 0)
+        self.position_dim = positions.shape[1]
+        self.register_buffer("token_positions", positions, persistent=False)
 
     @property
     def hidden(self) -> int:
@@ -97,7 +116,11 @@ class Backbone(nn.Module, abc.ABC):
             with torch.no_grad():
                 features = self.vision_features(images.flatten(0, 1).to(self.vision_dtype)).float()
                 features = features.reshape(b, c, TOKENS_PER_FRAME, -1)
-        tokens = self.connector(features.to(self._connector_dtype()))
+        connector_in = features
+        if self.position_dim:
+            positions = self.token_positions.to(features.dtype).expand(b, c, -1, -1)
+            connector_in = torch.cat([features, positions], dim=-1)
+        tokens = self.connector(connector_in.to(self._connector_dtype()))
         lang = self.embed_language(lang_ids)
         embeds = torch.cat([tokens.flatten(1, 2), state_token[:, None], lang], dim=1)
         vis_mask = camera_mask[:, :, None].expand(b, c, TOKENS_PER_FRAME).reshape(b, -1)
@@ -131,7 +154,7 @@ class TinyBackbone(Backbone):
 
     VOCAB = 256 + 4  # bytes + pad/bos/eos/unk
 
-    def __init__(self, vlm_layers: int = 4, hidden: int = 64):
+    def __init__(self, vlm_layers: int = 4, hidden: int = 64, vision_positions: bool = False):
         super().__init__()
         from transformers import LlamaConfig, LlamaModel
 
@@ -144,7 +167,8 @@ class TinyBackbone(Backbone):
                           intermediate_size=2 * hidden, vocab_size=self.VOCAB, max_position_embeddings=1024)
         self.lm = LlamaModel(cfg)
         _cut_layers(self.lm, max(1, vlm_layers // 2))
-        self.connector = nn.Linear(self.feature_dim, hidden)
+        self._add_grid_positions(vision_positions)
+        self.connector = nn.Linear(self.feature_dim + self.position_dim, hidden)
         self.freeze()
 
     def frozen_modules(self) -> list[nn.Module]:
@@ -164,7 +188,7 @@ class NanoBackbone(Backbone):
 
     STRIDE16_BLOCKS = 11  # blocks up to the last one at stride 16 (112 channels)
 
-    def __init__(self, vlm_layers: int | None = None, image_size: int = 256):
+    def __init__(self, vlm_layers: int | None = None, image_size: int = 256, vision_positions: bool = False):
         super().__init__()
         from smolmem.policy.nano_parts import load_efficientnet_lite0, load_smollm2
 
@@ -177,7 +201,8 @@ class NanoBackbone(Backbone):
         lm = load_smollm2()
         _cut_layers(lm, vlm_layers or lm.config.num_hidden_layers // 2)
         self.lm = lm
-        self.connector = nn.Sequential(nn.Linear(self.feature_dim, self.hidden), nn.GELU(),
+        self._add_grid_positions(vision_positions)
+        self.connector = nn.Sequential(nn.Linear(self.feature_dim + self.position_dim, self.hidden), nn.GELU(),
                                        nn.Linear(self.hidden, self.hidden))
         self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1), persistent=False)

@@ -9,7 +9,7 @@ from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig, OptimizerConfig
 
 BACKBONES = ("smolvlm2", "nano", "tiny")
-CHECKPOINT_FORMAT = 1  # bump when a change makes older checkpoints load wrongly
+CHECKPOINT_FORMAT = 2  # bump when a change makes older checkpoints load wrongly (2: grid positions)
 
 
 @OptimizerConfig.register_subclass("smolmem_adamw")
@@ -47,10 +47,18 @@ class SmolMemConfig(PreTrainedConfig):
     vlm_layers: int | None = None  # kept LM layers; default half of the model's
     image_size: int = 256  # nano: 256, or 128 (CPU mode, stride-16 grid); smolvlm2: 512 or 256
     tokenizer_max_length: int = 48
+    # nano/tiny: the connector also sees each visual token's grid cell (sines and cosines of its row and
+    # column). A CNN's features say what is in a cell, not where the cell is; SigLIP (smolvlm2) adds its own.
+    # Off by default: it fits PickPlace better but moved no success rate, and its one demo run scored lower on
+    # CueRecall (docs/results.md).
+    vision_positions: bool = False
 
     # Action expert and flow matching
     expert_width_multiplier: float = 0.75
     self_attn_every_n_layers: int = 2
+    # Self-attention layers also read their LM layer's prefix, as SmolVLA's do. Off by default: on the demo's
+    # data it changed neither the loss nor PickPlace and cost ~18% of a memory-on CPU step (docs/results.md).
+    prefix_self_attn: bool = False
     num_steps: int = 10  # Euler steps at inference
     time_beta_alpha: float = 1.5
     time_beta_beta: float = 1.0
@@ -112,6 +120,8 @@ class SmolMemConfig(PreTrainedConfig):
 
     def __post_init__(self):
         super().__post_init__()
+        if self.checkpoint_format < 2:  # format-1 checkpoints predate grid positions: they load as saved
+            self.vision_positions = False
         if self.backbone not in BACKBONES:
             raise ValueError(f"--policy.backbone must be one of {BACKBONES}, got {self.backbone!r}")
         if not 10 <= self.chunk_size <= 50 and self.backbone != "tiny":

@@ -3,7 +3,9 @@ self-attention among action tokens, predicting a flow-matching velocity for a ch
 
 Cross-attention layers see the backbone prefix (and any memory/imagination tokens) through keys and
 values that do not depend on the noisy actions, so `build_context` computes them once per chunk and
-every denoising step reuses them.
+every denoising step reuses them. With `prefix_self_attn`, self-attention layers see their backbone layer's
+prefix too, before the earlier action tokens, as SmolVLA's do: with a 2-layer expert that is what lets
+its one cross-attention layer ask for something the instruction named.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ class ExpertShape:
     context_kv_dim: int  # per-layer key/value width of the backbone (kv_heads * head_dim)
     extra_dim: int  # width of memory / imagination tokens appended to the cross-attention context
     self_attn_every: int = 2
+    prefix_self_attn: bool = False  # self-attention layers also read their backbone layer's prefix
 
 
 class RMSNorm(nn.Module):
@@ -72,6 +75,10 @@ class ExpertLayer(nn.Module):
         if cross:  # memory / imagination tokens enter the same attention through their own projections
             self.extra_k = nn.Linear(s.extra_dim, s.kv_heads * s.head_dim, bias=False)
             self.extra_v = nn.Linear(s.extra_dim, s.kv_heads * s.head_dim, bias=False)
+        self.sees_prefix = cross or s.prefix_self_attn
+        if not cross and s.prefix_self_attn:
+            self.prefix_k = nn.Linear(s.context_kv_dim, s.kv_heads * s.head_dim, bias=False)
+            self.prefix_v = nn.Linear(s.context_kv_dim, s.kv_heads * s.head_dim, bias=False)
         self.o_proj = nn.Linear(s.heads * s.head_dim, s.width, bias=False)
         self.mlp = SwiGLU(s.width, s.ffn)
 
@@ -80,16 +87,18 @@ class ExpertLayer(nn.Module):
 
     def project_context(self, kv: tuple[Tensor, Tensor], mask: Tensor, extra: Tensor | None,
                         extra_mask: Tensor | None) -> LayerContext:
-        """Backbone (k, v) of shape (B, kvh_b, T, hd_b) plus extra tokens (B, M, extra_dim) -> this layer's K/V."""
+        """Backbone (k, v) of shape (B, kvh_b, T, hd_b) plus extra tokens (B, M, extra_dim) -> this layer's K/V.
+
+        A self-attention layer takes the backbone's part only (memory and imagination join cross-attention)."""
         k, v = kv
-        dtype = self.k_proj.weight.dtype
+        k_proj, v_proj = (self.k_proj, self.v_proj) if self.cross else (self.prefix_k, self.prefix_v)
+        dtype = k_proj.weight.dtype
         k, v = k.to(dtype), v.to(dtype)
-        if extra is not None:
-            extra = extra.to(dtype)
         b, _, t, _ = k.shape
-        k = self._heads(self.k_proj(k.transpose(1, 2).reshape(b, t, -1)), self.s.kv_heads)
-        v = self._heads(self.v_proj(v.transpose(1, 2).reshape(b, t, -1)), self.s.kv_heads)
-        if extra is not None:
+        k = self._heads(k_proj(k.transpose(1, 2).reshape(b, t, -1)), self.s.kv_heads)
+        v = self._heads(v_proj(v.transpose(1, 2).reshape(b, t, -1)), self.s.kv_heads)
+        if extra is not None and self.cross:
+            extra = extra.to(dtype)
             k = torch.cat([k, self._heads(self.extra_k(extra), self.s.kv_heads)], dim=2)
             v = torch.cat([v, self._heads(self.extra_v(extra), self.s.kv_heads)], dim=2)
             mask = torch.cat([mask, extra_mask], dim=1)
@@ -103,7 +112,12 @@ class ExpertLayer(nn.Module):
         else:
             k = self._heads(self.k_proj(h), self.s.kv_heads)
             v = self._heads(self.v_proj(h), self.s.kv_heads)
-            out = attention(q, k, v, causal=True)
+            if ctx is None:
+                out = attention(q, k, v, causal=True)
+            else:  # prefix first, then the action tokens causally
+                own = torch.ones(x.shape[0], x.shape[1], dtype=torch.bool, device=x.device)
+                out = attention(q, torch.cat([ctx.k, k.to(ctx.k.dtype)], 2), torch.cat([ctx.v, v.to(ctx.v.dtype)], 2),
+                                torch.cat([ctx.mask, own], 1), causal=True)
         x = x + self.o_proj(out.transpose(1, 2).reshape(x.shape[0], x.shape[1], -1))
         return x + self.mlp(self.norm2(x))
 
@@ -124,10 +138,10 @@ class ActionExpert(nn.Module):
 
     def build_context(self, layer_kv: list[tuple[Tensor, Tensor]], prefix_mask: Tensor, extra: Tensor | None = None,
                       extra_mask: Tensor | None = None) -> list[LayerContext | None]:
-        """Once per chunk: each cross layer's projected keys/values of the prefix (+ extra tokens)."""
+        """Once per chunk: each layer's projected keys/values of the prefix (+ extra tokens for cross layers)."""
         if len(layer_kv) < self.s.layers:
             raise ValueError(f"the expert has {self.s.layers} layers but the backbone gave {len(layer_kv)}")
-        return [layer.project_context(layer_kv[i], prefix_mask, extra, extra_mask) if layer.cross else None
+        return [layer.project_context(layer_kv[i], prefix_mask, extra, extra_mask) if layer.sees_prefix else None
                 for i, layer in enumerate(self.layers)]
 
     def forward(self, x_t: Tensor, t: Tensor, context: list[LayerContext | None]) -> Tensor:

@@ -38,9 +38,10 @@ PRETRAINED_PREFIXES = ("model.backbone.lm.", "model.backbone.vision.")  # reload
 
 def make_backbone(config: SmolMemConfig) -> Backbone:
     if config.backbone == "tiny":
-        return TinyBackbone(vlm_layers=2 * config.vlm_layers if config.vlm_layers else 4)
+        return TinyBackbone(vlm_layers=2 * config.vlm_layers if config.vlm_layers else 4,
+                            vision_positions=config.vision_positions)
     if config.backbone == "nano":
-        return NanoBackbone(config.vlm_layers, config.image_size)
+        return NanoBackbone(config.vlm_layers, config.image_size, config.vision_positions)
     from smolmem.policy.backbone_smolvlm2 import SmolVLM2Backbone
 
     return SmolVLM2Backbone(config.vlm_model_name, config.vlm_layers, config.image_size, config.load_vlm_weights)
@@ -92,7 +93,8 @@ class SmolMemModel(nn.Module):
         shape = ExpertShape(width=width, layers=bb.num_layers, heads=bb.heads, kv_heads=bb.kv_heads,
                             head_dim=bb.head_dim, ffn=expert_intermediate_size(width),
                             context_kv_dim=bb.kv_heads * bb.head_dim, extra_dim=d,
-                            self_attn_every=config.self_attn_every_n_layers)
+                            self_attn_every=config.self_attn_every_n_layers,
+                            prefix_self_attn=config.prefix_self_attn)
         self.expert = ActionExpert(shape, action_dim, config.chunk_size)
 
     def encode(self, images: Tensor, camera_mask: Tensor, state: Tensor, lang_ids: Tensor, lang_mask: Tensor,
@@ -517,18 +519,25 @@ class SmolMemPolicy(PreTrainedPolicy):
 
     @classmethod
     def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
-        """LeRobot's loader, quiet about the frozen pretrained backbone that checkpoints leave out on purpose."""
-        from lerobot.policies.utils import log_model_loading_keys
+        """LeRobot's loader, quiet about the frozen pretrained backbone that checkpoints leave out on purpose, and
+        strict about everything else: a part left at its random initialisation would act without a word."""
         from lerobot.utils.device_utils import resolve_safetensors_device
         from safetensors.torch import load_model
 
-        missing, unexpected = load_model(model, model_file, strict=False, device=resolve_safetensors_device(map_location))
+        fix = "Was config.json edited, or written by another smolmem version? Use the config.json saved with them"
+        try:
+            missing, unexpected = load_model(model, model_file, strict=False,
+                                             device=resolve_safetensors_device(map_location))
+        except RuntimeError as err:  # torch: a tensor of another shape
+            shapes = [line.strip().rstrip(".") for line in str(err).splitlines() if "size mismatch" in line]
+            raise SmolMemError(f"the weights in {model_file} do not match its SmolMem config: "
+                               f"{'; '.join(shapes[:3]) or str(err)[:300]}. {fix}") from None
+        missing, unexpected = sorted(missing), sorted(unexpected)
         if model.config.backbone != "tiny":
             missing = [k for k in missing if not k.startswith(PRETRAINED_PREFIXES)]
-        if strict and (missing or unexpected):
-            raise SmolMemError(f"checkpoint {model_file} does not match this SmolMem config: missing {missing[:5]}, "
-                               f"unexpected {unexpected[:5]}")
-        log_model_loading_keys(missing, unexpected)
+        if missing or unexpected:
+            raise SmolMemError(f"the weights in {model_file} do not match its SmolMem config: missing {missing[:5]}, "
+                               f"unexpected {unexpected[:5]}. {fix}")
         return model
 
     @classmethod

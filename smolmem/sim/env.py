@@ -6,6 +6,8 @@ gripper 0-100); action: float32[6] joint targets in the same units, as a real so
 
 from __future__ import annotations
 
+import ctypes
+
 import gymnasium as gym
 import mujoco
 import numpy as np
@@ -127,7 +129,12 @@ class TwinEnv(gym.Env):
                          mujoco.mjtRndFlag.mjRND_SKYBOX):
                 self._renderer.scene.flags[flag] = False
         self._renderer.update_scene(self.data, camera=self.handles.cameras[camera])
-        return self._renderer.render().copy()
+        try:
+            return self._renderer.render().copy()
+        except ctypes.ArgumentError as err:  # a Ctrl-C landing inside an EGL call comes wrapped by ctypes
+            if "KeyboardInterrupt" in str(err):
+                raise KeyboardInterrupt from err
+            raise
 
     def render(self):
         return self.render_camera(self.camera_names[0])
