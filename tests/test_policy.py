@@ -458,7 +458,7 @@ def test_visual_tokens_know_their_grid_cell_and_older_checkpoints_load_as_saved(
     assert (values[:, 0] - values[:, 63]).abs().max() > 1e-3  # opposite corners differ
     flat = prefix_tokens(make_policy(vision_positions=False))
     torch.testing.assert_close(flat[:, 0], flat[:, 63])
-    # a checkpoint written before vision_positions existed (format 1, no such key) loads without them
+    # a checkpoint written before either option existed (no such keys) loads as saved
     old = make_policy(vision_positions=False, prefix_self_attn=False)
     old.save_pretrained(tmp_path / "old")
     cfg = json.loads((tmp_path / "old" / "config.json").read_text())
@@ -470,7 +470,6 @@ def test_visual_tokens_know_their_grid_cell_and_older_checkpoints_load_as_saved(
     (tmp_path / "old" / "config.json").write_text(json.dumps({**cfg, "prefix_self_attn": True}))
     with pytest.raises(SmolMemError, match=r"missing \['model.expert.layers.0.prefix_k.weight'"):
         SmolMemPolicy.from_pretrained(tmp_path / "old")
-    cfg["checkpoint_format"] = 1
     (tmp_path / "old" / "config.json").write_text(json.dumps(cfg))
     loaded = SmolMemPolicy.from_pretrained(tmp_path / "old")
     assert loaded.config.vision_positions is False and loaded.config.prefix_self_attn is False

@@ -9,7 +9,7 @@ from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig, OptimizerConfig
 
 BACKBONES = ("smolvlm2", "nano", "tiny")
-CHECKPOINT_FORMAT = 2  # bump when a change makes older checkpoints load wrongly (2: grid positions)
+CHECKPOINT_FORMAT = 1  # bump when a change makes older checkpoints load wrongly
 
 
 @OptimizerConfig.register_subclass("smolmem_adamw")
@@ -120,8 +120,6 @@ class SmolMemConfig(PreTrainedConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        if self.checkpoint_format < 2:  # format-1 checkpoints predate grid positions: they load as saved
-            self.vision_positions = False
         if self.backbone not in BACKBONES:
             raise ValueError(f"--policy.backbone must be one of {BACKBONES}, got {self.backbone!r}")
         if not 10 <= self.chunk_size <= 50 and self.backbone != "tiny":
