@@ -59,6 +59,9 @@ class SmolMemConfig(PreTrainedConfig):
     # Self-attention layers also read their LM layer's prefix, as SmolVLA's do. Off by default: on the demo's
     # data it changed neither the loss nor PickPlace and cost ~18% of a memory-on CPU step (docs/results.md).
     prefix_self_attn: bool = False
+    # Trainable spatial readout: this many instruction-conditioned keypoints per camera (expected (x, y) of a
+    # softmax over the 8x8 grid, readout.py) join the expert's cross-attention. 0 = off.
+    spatial_keypoints: int = 0
     num_steps: int = 10  # Euler steps at inference
     time_beta_alpha: float = 1.5
     time_beta_beta: float = 1.0

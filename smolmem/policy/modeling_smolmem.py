@@ -29,6 +29,7 @@ from smolmem.policy.configuration_smolmem import CHECKPOINT_FORMAT, SmolMemConfi
 from smolmem.policy.expert import ActionExpert, ExpertShape
 from smolmem.policy.frame_cache import FrameCache, frame_keys, pack_prefix, unpack_prefix
 from smolmem.policy.memory import BankState, MemoryStream, append_and_consolidate
+from smolmem.policy.readout import SpatialReadout
 from smolmem.policy.world_model import ImaginationFusion, LatentWorldModel, distillation_loss
 
 logger = logging.getLogger(__name__)
@@ -76,8 +77,9 @@ class SmolMemModel(nn.Module):
         d = config.memory_dim
         width = int(bb.hidden * config.expert_width_multiplier)
         self.num_tokens = num_cameras * TOKENS_PER_FRAME
-        self.uses_extra = config.memory_on or config.use_world_model
-        if self.uses_extra:
+        self.streams = config.memory_on or config.use_world_model  # perceptual/cognitive tokens reach the expert
+        self.uses_extra = self.streams or config.spatial_keypoints > 0
+        if self.streams:
             self.per_in = nn.Linear(bb.feature_dim, d)
             self.cog_in = nn.Linear(bb.hidden, d)
         if config.use_memory and config.perceptual_memory:
@@ -96,6 +98,9 @@ class SmolMemModel(nn.Module):
                             self_attn_every=config.self_attn_every_n_layers,
                             prefix_self_attn=config.prefix_self_attn)
         self.expert = ActionExpert(shape, action_dim, config.chunk_size)
+        if config.spatial_keypoints:  # built last: the other parts keep their seeded initialisation
+            self.readout = SpatialReadout(bb.feature_dim, bb.kv_heads * bb.head_dim, d, num_cameras,
+                                          config.spatial_keypoints)
 
     def encode(self, images: Tensor, camera_mask: Tensor, state: Tensor, lang_ids: Tensor, lang_mask: Tensor,
                features: Tensor | None = None) -> PrefixEncoding:
@@ -106,14 +111,23 @@ class SmolMemModel(nn.Module):
         per = self.per_in(enc.visual_features.flatten(1, 2).float())
         return per, self.cog_in(enc.cognitive)[:, None], perceptual_mask(enc.camera_mask)
 
-    def _extra_tokens(self, enc: PrefixEncoding, per_fused: Tensor, cog_fused: Tensor, per_mask: Tensor
-                      ) -> tuple[Tensor, Tensor]:
-        """Join the imagined tokens to the perceptual stream; the expert's extra tokens and their mask."""
-        if self.config.use_world_model:
-            imagined = enc.imagined if enc.imagined is not None else self.imagine(enc)
-            per_fused = self.imagination(per_fused, imagined.float(), per_mask)
-        ones = torch.ones(per_mask.shape[0], 1, dtype=torch.bool, device=per_mask.device)
-        return torch.cat([per_fused, cog_fused], dim=1), torch.cat([per_mask, ones], dim=1)
+    def _extra_tokens(self, enc: PrefixEncoding, per_fused: Tensor | None, cog_fused: Tensor | None,
+                      per_mask: Tensor | None) -> tuple[Tensor, Tensor]:
+        """Join the imagined tokens to the perceptual stream, and the keypoints after both; the expert's extra
+        tokens and their mask."""
+        tokens, masks = [], []
+        if self.streams:
+            if self.config.use_world_model:
+                imagined = enc.imagined if enc.imagined is not None else self.imagine(enc)
+                per_fused = self.imagination(per_fused, imagined.float(), per_mask)
+            ones = torch.ones(per_mask.shape[0], 1, dtype=torch.bool, device=per_mask.device)
+            tokens += [per_fused, cog_fused]
+            masks += [per_mask, ones]
+        if hasattr(self, "readout"):
+            keypoints, keypoint_mask, _ = self.readout(enc)
+            tokens.append(keypoints)
+            masks.append(keypoint_mask)
+        return torch.cat(tokens, dim=1), torch.cat(masks, dim=1)
 
     def memory_step(self, enc: PrefixEncoding, bank: BankState, t: Tensor
                     ) -> tuple[Tensor | None, Tensor | None, BankState]:
@@ -121,6 +135,8 @@ class SmolMemModel(nn.Module):
         bank with this frame written."""
         if not self.uses_extra:
             return None, None, bank
+        if not self.streams:
+            return *self._extra_tokens(enc, None, None, None), bank
         cfg = self.config
         b = enc.cognitive.shape[0]
         per, cog, per_mask = self._stream_tokens(enc)
@@ -151,6 +167,8 @@ class SmolMemModel(nn.Module):
         bank of frames 0..i-1: what G `memory_step`s give when `reads_group_at_once(G)`, in one pass."""
         if not self.uses_extra:
             return None, None
+        if not self.streams:
+            return self._extra_tokens(enc, None, None, None)
         g, b = times.shape
         per, cog, per_mask = self._stream_tokens(enc)
         per_fused, cog_fused = per, cog

@@ -1,0 +1,83 @@
+"""The spatial readout: keypoints that find what the instruction names, and a policy that keeps its other parts."""
+
+import sys
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+from smolmem.policy.backbone import TOKENS_PER_FRAME, PrefixEncoding
+from smolmem.policy.readout import SpatialReadout, grid_coordinates
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_policy import frame_batch, make_policy, train_batch  # noqa: E402
+
+FEATURES, LANG_HEADS, HEAD_DIM = 16, 2, 8
+
+
+def scene(b: int, gen: torch.Generator) -> tuple[PrefixEncoding, Tensor, Tensor]:
+    """One camera with two marked cells (features A and B) on noise, and a one-word instruction naming one of
+    them; the target is the named cell's (x, y)."""
+    feats = 0.1 * torch.randn(b, 1, TOKENS_PER_FRAME, FEATURES, generator=gen)
+    cells = torch.stack([torch.randperm(TOKENS_PER_FRAME, generator=gen)[:2] for _ in range(b)])  # (B, 2) distinct
+    rows = torch.arange(b)
+    feats[rows, 0, cells[:, 0], 0] = 3.0  # A
+    feats[rows, 0, cells[:, 1], 1] = 3.0  # B
+    named = torch.randint(0, 2, (b,), generator=gen)
+    words = torch.eye(LANG_HEADS * HEAD_DIM)[named]  # "A" or "B"
+    start = TOKENS_PER_FRAME + 1
+    values = torch.zeros(b, LANG_HEADS, start + 2, HEAD_DIM)
+    values[:, :, start] = words.view(b, LANG_HEADS, HEAD_DIM)
+    mask = torch.ones(b, start + 2, dtype=torch.bool)
+    mask[:, start + 1] = False  # a padded instruction position: ignored
+    values[:, :, start + 1] = 100.0
+    enc = PrefixEncoding([(torch.zeros_like(values), values)], mask, feats, torch.ones(b, 1, dtype=torch.bool),
+                         torch.zeros(b, 4))
+    return enc, grid_coordinates()[cells[rows, named]], named
+
+
+
+def test_keypoints_learn_to_find_the_named_one_of_two_marked_cells() -> None:
+    torch.manual_seed(0)
+    readout = SpatialReadout(FEATURES, LANG_HEADS * HEAD_DIM, out_dim=32, num_cameras=1, keypoints=2, width=32)
+    opt = torch.optim.Adam(readout.parameters(), lr=3e-3)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(300):
+        enc, target, _ = scene(64, gen)
+        _, _, xy = readout(enc)
+        loss = (xy[:, 0, 0] - target).pow(2).sum(-1).mean()  # keypoint 0 is asked for the named cell
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    enc, target, named = scene(256, torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        tokens, mask, xy = readout(enc)
+    error = (xy[:, 0, 0] - target).norm(dim=-1)
+    cell = 2 / 7  # the distance between neighbouring cell centres
+    assert error.median() < cell / 4, error.median()
+    assert (error < cell / 2).float().mean() > 0.9  # both words: the instruction decides which cell
+    assert (error[named == 0] < cell / 2).float().mean() > 0.85 and (error[named == 1] < cell / 2).float().mean() > 0.85
+    assert tokens.shape == (256, 2, 32) and mask.all()
+
+
+def test_the_readout_is_an_addition_that_leaves_every_other_part_as_it_was(tmp_path) -> None:
+    plain, with_keypoints = make_policy(), make_policy(spatial_keypoints=4)
+    params = dict(with_keypoints.named_parameters())
+    for name, p in plain.named_parameters():  # same seeded initialisation: prefix caches stay shared
+        torch.testing.assert_close(params.pop(name), p)
+    assert params and all(n.startswith("model.readout.") for n in params)
+    # memory and world model off: the keypoints alone join the expert's context, in training and at inference
+    policy = make_policy(spatial_keypoints=4, use_memory=False, use_world_model=False)
+    loss, _ = policy.forward(train_batch(policy))
+    loss.backward()
+    assert policy.model.readout.cell_k.weight.grad.abs().sum() > 0
+    policy.eval()
+    batch, noise = frame_batch(1), torch.randn(1, 10, 6)
+    first = policy.predict_action_chunk(batch, noise=noise)
+    policy.save_pretrained(tmp_path / "kp")
+    with torch.no_grad():
+        policy.model.readout.slot.add_(1.0)
+    policy.reset()
+    assert (policy.predict_action_chunk(batch, noise=noise) - first).abs().max() > 1e-4
+    loaded = type(policy).from_pretrained(tmp_path / "kp").eval()
+    torch.testing.assert_close(loaded.predict_action_chunk(batch, noise=noise), first)
