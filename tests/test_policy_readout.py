@@ -3,6 +3,7 @@
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 from torch import Tensor
 
@@ -10,7 +11,7 @@ from smolmem.policy.backbone import TOKENS_PER_FRAME, PrefixEncoding
 from smolmem.policy.readout import SpatialReadout, grid_coordinates
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_policy import frame_batch, make_policy, train_batch  # noqa: E402
+from test_policy import frame_batch, make_config, make_policy, train_batch  # noqa: E402
 
 FEATURES, LANG_HEADS, HEAD_DIM = 16, 2, 8
 
@@ -81,3 +82,8 @@ def test_the_readout_is_an_addition_that_leaves_every_other_part_as_it_was(tmp_p
     assert (policy.predict_action_chunk(batch, noise=noise) - first).abs().max() > 1e-4
     loaded = type(policy).from_pretrained(tmp_path / "kp").eval()
     torch.testing.assert_close(loaded.predict_action_chunk(batch, noise=noise), first)
+
+
+def test_a_negative_keypoint_count_is_a_clear_error() -> None:
+    with pytest.raises(ValueError, match="spatial_keypoints must be 0"):
+        make_config(spatial_keypoints=-1)

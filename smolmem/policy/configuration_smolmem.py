@@ -129,6 +129,8 @@ class SmolMemConfig(PreTrainedConfig):
             raise ValueError(f"--policy.chunk_size must be between 10 and 50, got {self.chunk_size}")
         if self.n_action_steps > self.chunk_size:
             raise ValueError(f"n_action_steps ({self.n_action_steps}) cannot exceed chunk_size ({self.chunk_size})")
+        if self.spatial_keypoints < 0:
+            raise ValueError(f"--policy.spatial_keypoints must be 0 (off) or a keypoint count, got {self.spatial_keypoints}")
         if self.memory_consolidation not in ("merge", "fifo"):
             raise ValueError("--policy.memory_consolidation must be 'merge' or 'fifo'")
         if self.memory_fusion not in ("gate", "add"):
