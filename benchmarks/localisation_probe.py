@@ -1,6 +1,7 @@
 """Can the frozen nano features say where the named cube is? A direct-supervision probe on PickPlace layouts.
 
-    .venv/bin/python benchmarks/localisation_probe.py [--train 200] [--steps 2000] [--out FILE.json]
+    .venv/bin/python benchmarks/localisation_probe.py [--train 200] [--steps 2000] [--distractor both|yes|no]
+        [--out FILE.json]
 
 Renders the first frame of PickPlace seeds 0..N-1 (training) and of the 40 held-out seeds `smolmem eval`
 uses (from 100000), encodes them with the nano backbone as the `nano-cpu` preset does (128 px, 2 LM layers,
@@ -126,6 +127,7 @@ def main() -> None:
     p.add_argument("--train", type=int, default=200, help="training layouts (seeds 0..N-1)")
     p.add_argument("--held-out", type=int, default=40)
     p.add_argument("--steps", type=int, default=2000)
+    p.add_argument("--distractor", choices=("both", "yes", "no"), default="both")
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/localisation_probe.json"))
     args = p.parse_args()
     torch.set_num_threads(2)
@@ -133,7 +135,7 @@ def main() -> None:
     policy = nano_policy()
     pre, _ = make_smolmem_pre_post_processors(policy.config, None)
     rows = []
-    for distractor in (True, False):
+    for distractor in {"both": (True, False), "yes": (True,), "no": (False,)}[args.distractor]:
         train = encode_layouts(policy, pre, list(range(args.train)), distractor)
         held = encode_layouts(policy, pre, list(range(HELD_OUT_SEED, HELD_OUT_SEED + args.held_out)), distractor)
         for target, grid in (("cube", 8), ("cube", 16), ("bowl", 8)):
