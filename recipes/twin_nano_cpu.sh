@@ -5,7 +5,8 @@
 #   STEPS=3000 EPISODES=100 recipes/twin_nano_cpu.sh so100 PickPlace
 #
 # The training arguments are the `nano-cpu` preset (smolmem/training/presets.py), the same the demo uses.
-# On a 2-core CPU a policy step takes about 1 s; EVAL_EPISODES episodes take ~1.5 s each with 2 workers.
+# On a 2-core CPU a policy step takes ~0.7 s (batch 8, memory and world model on: 0.68-0.74 s over steps 50-100,
+# measured 2026-12-16), so the default 1500 steps take ~18 min; EVAL_EPISODES episodes take ~1.5 s each with 2 workers.
 set -euo pipefail
 ROBOT=${1:?robot: so101 or so100}
 TASK=${2:?task: PickPlace, CueRecall or Conveyor}
