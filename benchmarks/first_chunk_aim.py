@@ -34,9 +34,8 @@ def parse_groups(text: str) -> dict[str, range]:
 
 def main() -> None:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    from lerobot.policies.factory import make_pre_post_processors
 
-    from smolmem.policy.modeling_smolmem import SmolMemPolicy
+    from smolmem.evaluate.offline import chunk_at, load_checkpoint
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("checkpoint")
@@ -46,9 +45,7 @@ def main() -> None:
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/first_chunk_aim.json"))
     args = p.parse_args()
     torch.set_num_threads(2)
-    policy = SmolMemPolicy.from_pretrained(args.checkpoint).eval()
-    pre, post = make_pre_post_processors(policy_cfg=policy.config, pretrained_path=args.checkpoint,
-                                         preprocessor_overrides={"device_processor": {"device": "cpu"}})
+    policy, pre, post = load_checkpoint(args.checkpoint)
     ds = LeRobotDataset(args.repo_id, root=args.root)
     chunk = policy.config.chunk_size
     actions = np.asarray(ds.hf_dataset["action"], dtype=np.float32)
@@ -59,13 +56,8 @@ def main() -> None:
         predicted, recorded = [], []
         for ep in episodes:
             start = int(ds.meta.episodes["dataset_from_index"][ep])
-            item = ds[start]
-            batch = {k: (v[None] if isinstance(v, torch.Tensor) else [v]) for k, v in item.items()
-                     if k.startswith("observation") or k == "task"}
-            policy.reset()
-            with torch.no_grad():
-                out = policy.predict_action_chunk(pre(batch), noise=torch.randn(1, chunk, actions.shape[1], generator=g))
-            predicted.append(post(out)[0, -1].numpy()[: len(JOINTS)])
+            noise = torch.randn(1, chunk, actions.shape[1], generator=g)
+            predicted.append(chunk_at(policy, pre, post, ds, start, noise)[-1, : len(JOINTS)])
             recorded.append(actions[start + chunk - 1, : len(JOINTS)])
         predicted, recorded = np.stack(predicted), np.stack(recorded)
         policy_rms = np.sqrt(((predicted - recorded) ** 2).mean(0))

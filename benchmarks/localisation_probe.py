@@ -55,6 +55,8 @@ def stride8_features(backbone, images: torch.Tensor) -> torch.Tensor:
 
 def encode_layouts(policy, pre, seeds: list[int], distractor: bool) -> dict:
     """Frame 0 of each seed: packed prefixes, stride-8 features, the cube's and the target's table position (cm)."""
+    from lerobot.utils.constants import OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS, OBS_STATE
+
     from smolmem.policy.frame_cache import pack_prefix
     from smolmem.sim.env import TwinEnv
 
@@ -67,10 +69,12 @@ def encode_layouts(policy, pre, seeds: list[int], distractor: bool) -> dict:
                  for c in ("top", "wrist")}
         batch["observation.state"] = torch.from_numpy(obs["agent_pos"]).float()[None]
         batch["task"] = [info["task"]]
+        b = pre(batch)
+        images = torch.stack([b[k] for k in policy.camera_keys], dim=1)  # (1, C, 3, H, W)
         with torch.no_grad():
-            images, cams, state, ids, mask = policy._inputs(pre(batch))
-            enc = policy._encode_frames(images, cams, state, ids, mask)
-            fine.append(stride8_features(policy.model.backbone, images[0, 0]))
+            enc = policy.model.encode(images, torch.ones(1, images.shape[1], dtype=torch.bool), b[OBS_STATE],
+                                      b[OBS_LANGUAGE_TOKENS], b[OBS_LANGUAGE_ATTENTION_MASK].bool())
+            fine.append(stride8_features(policy.model.backbone, images[0]))
         items += pack_prefix(enc)
         labels["cube"].append(env.episode.extras["cube_xy"] * 100)
         labels["bowl"].append(env.episode.extras["target_xy"] * 100)

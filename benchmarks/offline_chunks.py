@@ -21,9 +21,8 @@ import torch
 
 def main() -> None:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    from lerobot.policies.factory import make_pre_post_processors
 
-    from smolmem.policy.modeling_smolmem import SmolMemPolicy
+    from smolmem.evaluate.offline import chunk_at, load_checkpoint
     from smolmem.sim.env import TwinEnv
     from smolmem.sim.ik import ArmIK
 
@@ -37,10 +36,7 @@ def main() -> None:
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/offline_chunks.json"))
     args = p.parse_args()
     torch.set_num_threads(2)
-    policy = SmolMemPolicy.from_pretrained(args.checkpoint)
-    policy.eval()
-    pre, post = make_pre_post_processors(policy_cfg=policy.config, pretrained_path=args.checkpoint,
-                                         preprocessor_overrides={"device_processor": {"device": "cpu"}})
+    policy, pre, post = load_checkpoint(args.checkpoint)
     ds = LeRobotDataset(args.repo_id, root=args.root)
     env = TwinEnv(task=args.task)
     ik = ArmIK(env.model, env.handles.tcp_site, env.handles.arm_qpos, env.handles.arm_dof)
@@ -49,6 +45,7 @@ def main() -> None:
         return np.array([ik.tcp_pose(env.arm.from_lerobot(a)[:5])[0][2] for a in actions])
 
     chunk = policy.config.chunk_size
+    actions = np.asarray(ds.hf_dataset["action"], dtype=np.float32)  # no video decoding for the recorded chunks
     g = torch.Generator().manual_seed(0)
     rows = []
     for ep in range(args.episodes):
@@ -57,14 +54,9 @@ def main() -> None:
         for f in (int(x) for x in args.frames.split(",")):
             if start + f + chunk > end:
                 continue
-            item = ds[start + f]
-            recorded = torch.stack([ds[start + f + i]["action"] for i in range(chunk)]).numpy()
-            batch = {k: (v[None] if isinstance(v, torch.Tensor) else [v]) for k, v in item.items()
-                     if k.startswith("observation") or k == "task"}
-            policy.reset()
-            with torch.no_grad():
-                out = policy.predict_action_chunk(pre(batch), noise=torch.randn(1, chunk, recorded.shape[1], generator=g))
-            predicted = post(out)[0].numpy()
+            recorded = actions[start + f:start + f + chunk]
+            predicted = chunk_at(policy, pre, post, ds, start + f,
+                                 torch.randn(1, chunk, recorded.shape[1], generator=g))
             z_pred, z_rec = tcp_heights(predicted), tcp_heights(recorded)
             rows.append({"episode": ep, "frame": f,
                          "lowest_tcp_recorded_m": round(float(z_rec.min()), 3),

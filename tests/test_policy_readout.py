@@ -37,7 +37,6 @@ def scene(b: int, gen: torch.Generator) -> tuple[PrefixEncoding, Tensor, Tensor]
     return enc, grid_coordinates()[cells[rows, named]], named
 
 
-
 def test_keypoints_learn_to_find_the_named_one_of_two_marked_cells() -> None:
     torch.manual_seed(0)
     readout = SpatialReadout(FEATURES, LANG_HEADS * HEAD_DIM, out_dim=32, num_cameras=1, keypoints=2, width=32)
