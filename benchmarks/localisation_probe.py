@@ -9,7 +9,8 @@ seeded connector), and trains only a `SpatialReadout` (instruction-conditioned k
 from its keypoints to a position on the table, with that position as the label. No flow matching and no
 state: if this cannot find an object on held-out layouts, a policy trained on as many demonstrations cannot
 aim at it either. Rows: the named cube or the (large) bowl/target, with or without the distractor cube, on
-the 8x8 stride-16 grid the policy caches or on the 16x16 stride-8 grid of the same network. Each row prints
+the 8x8 stride-16 grid the policy caches or on the 16x16 stride-8 grid of the same network (what
+`--policy.spatial_stride=8` gives the readout). Each row prints
 the RMS error (cm) on the training and the held-out layouts next to the error of always predicting the mean.
 """
 
@@ -24,7 +25,6 @@ import numpy as np
 import torch
 
 HELD_OUT_SEED = 100000
-STRIDE8_BLOCKS = 5  # EfficientNet-Lite0 blocks up to the last one at stride 8 (40 channels, 16x16 at 128 px)
 
 
 def nano_policy():
@@ -34,7 +34,7 @@ def nano_policy():
     from smolmem.policy.modeling_smolmem import SmolMemPolicy
 
     cfg = SmolMemConfig(backbone="nano", image_size=128, vlm_layers=2, device="cpu", push_to_hub=False,
-                        use_memory=False, use_world_model=False)
+                        use_memory=False, use_world_model=False, spatial_keypoints=8, spatial_stride=8)
     cfg.input_features = {f"observation.images.{c}": PolicyFeature(FeatureType.VISUAL, (3, 128, 128))
                           for c in ("top", "wrist")}
     cfg.input_features["observation.state"] = PolicyFeature(FeatureType.STATE, (6,))
@@ -43,18 +43,8 @@ def nano_policy():
     return SmolMemPolicy(cfg).eval()
 
 
-def stride8_features(backbone, images: torch.Tensor) -> torch.Tensor:
-    """(N, 3, 128, 128) -> (N, 256, 40): the 16x16 grid before the network's stride-16 stages."""
-    net = backbone.vision
-    x = (images - backbone.mean) / backbone.std
-    x = net._swish(net._bn0(net._conv_stem(x)))
-    for block in net._blocks[:STRIDE8_BLOCKS]:
-        x = block(x)
-    return x.flatten(2).transpose(1, 2)
-
-
 def encode_layouts(policy, pre, seeds: list[int], distractor: bool) -> dict:
-    """Frame 0 of each seed: packed prefixes, stride-8 features, the cube's and the target's table position (cm)."""
+    """Frame 0 of each seed: packed prefixes (with the stride-8 grid), the cube's and the target's table position (cm)."""
     from lerobot.utils.constants import OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS, OBS_STATE
 
     from smolmem.policy.frame_cache import pack_prefix
@@ -62,7 +52,7 @@ def encode_layouts(policy, pre, seeds: list[int], distractor: bool) -> dict:
 
     env = TwinEnv(task="PickPlace")
     env.task_spec.distractor = distractor
-    items, fine, labels = [], [], {"cube": [], "bowl": []}
+    items, labels = [], {"cube": [], "bowl": []}
     for seed in seeds:
         obs, info = env.reset(seed=seed)
         batch = {f"observation.images.{c}": torch.from_numpy(obs["pixels"][c]).permute(2, 0, 1)[None].float() / 255
@@ -74,12 +64,11 @@ def encode_layouts(policy, pre, seeds: list[int], distractor: bool) -> dict:
         with torch.no_grad():
             enc = policy.model.encode(images, torch.ones(1, images.shape[1], dtype=torch.bool), b[OBS_STATE],
                                       b[OBS_LANGUAGE_TOKENS], b[OBS_LANGUAGE_ATTENTION_MASK].bool())
-            fine.append(stride8_features(policy.model.backbone, images[0]))
         items += pack_prefix(enc)
         labels["cube"].append(env.episode.extras["cube_xy"] * 100)
         labels["bowl"].append(env.episode.extras["target_xy"] * 100)
     env.close()
-    return {"items": items, "fine": torch.stack(fine),
+    return {"items": items,
             "labels": {k: torch.tensor(np.stack(v), dtype=torch.float32) for k, v in labels.items()}}
 
 
@@ -88,18 +77,14 @@ def fit(policy, train: dict, held: dict, target: str, grid: int, steps: int) -> 
     from smolmem.policy.modeling_smolmem import _select
     from smolmem.policy.readout import SpatialReadout
 
-    def encodings(part):
-        enc = unpack_prefix(part["items"], torch.float32)
-        if grid == 16:
-            enc.visual_features = part["fine"].float()
-        return enc
-
-    tr, te = encodings(train), encodings(held)
+    tr, te = unpack_prefix(train["items"], torch.float32), unpack_prefix(held["items"], torch.float32)
     y_tr, y_te = train["labels"][target], held["labels"][target]
     mu, sd = y_tr.mean(0), y_tr.std(0)
     bb = policy.model.backbone
     torch.manual_seed(0)
-    readout = SpatialReadout(tr.visual_features.shape[-1], bb.kv_heads * bb.head_dim, 128, 2, 8, side=grid)
+    fine = grid == 16
+    readout = SpatialReadout(bb.fine_dim if fine else bb.feature_dim, bb.kv_heads * bb.head_dim, 128, 2, 8, side=grid,
+                             fine=fine)
     head = torch.nn.Linear(2 * 8 * 2, 2)  # linear in the keypoints: it cannot memorise layouts on its own
     opt = torch.optim.AdamW([*readout.parameters(), *head.parameters()], lr=1e-3, weight_decay=1e-2)
 

@@ -66,6 +66,36 @@ def test_prefilled_frames_give_the_losses_of_frames_decoded_by_the_data_loader(c
     assert len(lazy._prefix_cache) < ds.num_frames  # the lazy policy encoded only the frames it drew
 
 
+def test_caching_every_other_frame_keeps_half_and_trains_on_the_frame_before(cue_dataset):
+    meta = cue_dataset.meta
+    every = _policy(meta, prefix_cache_every=2)
+    pre, _ = make_pre_post_processors(every.config, dataset_stats=meta.stats)
+    dt = resolve_delta_timestamps(every.config, meta)
+    ds = LeRobotDataset(cue_dataset.repo_id, root=cue_dataset.root, delta_timestamps=dt)
+    lengths = [int(meta.episodes[i]["length"]) for i in range(meta.total_episodes)]
+    assert prefill_prefix_cache(every, ds, pre) == sum((n + 1) // 2 for n in lengths) < ds.num_frames
+    kept = {int(ds.hf_dataset[i]["frame_index"]) % 2 for i in every.prefix_cache.items}
+    assert kept == {0}  # each episode's frames 0, 2, 4, ...
+    ds.__class__ = PrefixCachedDataset
+    odd = next(i for i in range(ds.num_frames) if int(ds.hf_dataset[i]["frame_index"]) == 7)
+    sample = pre(torch.utils.data.default_collate([ds[odd]]))
+    lagged = dict(sample, index=sample["index"] - 1, timestamp=sample["timestamp"] - 1 / meta.fps)
+    # frame 7 reads frame 6's prefix (and its memory group the frames before), with frame 7's own actions
+    torch.testing.assert_close(_loss(every, sample), _loss(every, lagged))
+    with pytest.raises(SmolMemError, match="smolmem.training.prefill"):  # images present: prefixes not prefilled
+        _loss(every, pre(torch.utils.data.default_collate([LeRobotDataset(
+            cue_dataset.repo_id, root=cue_dataset.root, delta_timestamps=dt)[odd]])))
+
+
+def test_a_prefix_cache_too_small_for_every_nth_frame_says_what_to_raise(cue_dataset):
+    meta = cue_dataset.meta
+    policy = _policy(meta, prefix_cache_every=2, max_cached_frames=3)
+    ds = LeRobotDataset(cue_dataset.repo_id, root=cue_dataset.root,
+                        delta_timestamps=resolve_delta_timestamps(policy.config, meta))
+    with pytest.raises(SmolMemError, match="max_cached_frames=3"):
+        wants_prefill(policy, ds)
+
+
 def test_a_batch_without_images_for_a_frame_not_cached_says_what_to_do(cue_dataset):
     meta = cue_dataset.meta
     policy = _policy(meta)

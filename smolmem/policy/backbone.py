@@ -37,6 +37,7 @@ class PrefixEncoding:
     camera_mask: Tensor  # (B, C) True where the camera was present
     cognitive: Tensor  # (B, hidden)
     imagined: Tensor | None = None  # (B, C*64, feature_dim): the frozen world model's tokens, when cached
+    fine_features: Tensor | None = None  # (B, C, side*side, fine_dim): a finer frozen grid, for the spatial readout
 
 
 def grid_positions(side: int = 8, frequencies: int = 4) -> Tensor:
@@ -55,6 +56,8 @@ class Backbone(nn.Module, abc.ABC):
     feature_dim: int
     lm: nn.Module
     position_dim: int = 0  # > 0: the connector also sees where each token sits (`grid_positions`)
+    fine_side: int = 0  # > 0: `encode` also returns the vision tower's finer (fine_side x fine_side) grid
+    fine_dim: int = 0
 
     def _add_grid_positions(self, enabled: bool) -> None:
         """CNN features carry no explicit position (SigLIP's do): give the connector each token's grid cell."""
@@ -87,6 +90,17 @@ class Backbone(nn.Module, abc.ABC):
     def vision_features(self, images: Tensor) -> Tensor:
         """(N, 3, H, W) in [0, 1] -> (N, 64, feature_dim), frozen."""
 
+    def fine_grid(self, images: Tensor) -> Tensor:
+        """(N, 3, H, W) in [0, 1] -> (N, fine_side**2, fine_dim), frozen; only backbones with `fine_side`."""
+        raise ValueError(f"the {type(self).__name__} has no finer grid: --policy.spatial_stride=8 needs "
+                         "--policy.backbone=nano --policy.image_size=128")
+
+    def _fine_features(self, images: Tensor, b: int, c: int) -> Tensor | None:
+        if not self.fine_side:
+            return None
+        with torch.no_grad():
+            return self.fine_grid(images.flatten(0, 1).to(self.vision_dtype)).float().reshape(b, c, -1, self.fine_dim)
+
     def _connector_dtype(self) -> torch.dtype:
         params = list(self.connector.parameters())
         return params[0].dtype if params else torch.float32
@@ -112,10 +126,17 @@ class Backbone(nn.Module, abc.ABC):
                lang_mask: Tensor, features: Tensor | None = None) -> PrefixEncoding:
         """images (B, C, 3, H, W) in [0, 1]; state_token (B, hidden); lang (B, L). `features` skips the vision tower."""
         b, c = camera_mask.shape
+        fine = None
         if features is None:
             with torch.no_grad():
-                features = self.vision_features(images.flatten(0, 1).to(self.vision_dtype)).float()
-                features = features.reshape(b, c, TOKENS_PER_FRAME, -1)
+                if self.fine_side:  # both grids in one pass through the tower
+                    features, fine = self._both_grids(images.flatten(0, 1).to(self.vision_dtype))
+                    fine = fine.float().reshape(b, c, -1, self.fine_dim)
+                else:
+                    features = self.vision_features(images.flatten(0, 1).to(self.vision_dtype))
+                features = features.float().reshape(b, c, TOKENS_PER_FRAME, -1)
+        else:
+            fine = self._fine_features(images, b, c)
         connector_in = features
         if self.position_dim:
             positions = self.token_positions.to(features.dtype).expand(b, c, -1, -1)
@@ -130,7 +151,10 @@ class Backbone(nn.Module, abc.ABC):
         layer_kv = [(cache.layers[i].keys, cache.layers[i].values) for i in range(self.num_layers)]
         last = c * TOKENS_PER_FRAME + lang_mask.long().sum(1)  # last instruction token (or the state token)
         cognitive = out.last_hidden_state[torch.arange(b, device=embeds.device), last]
-        return PrefixEncoding(layer_kv, mask, features, camera_mask, cognitive.float())
+        return PrefixEncoding(layer_kv, mask, features, camera_mask, cognitive.float(), fine_features=fine)
+
+    def _both_grids(self, images: Tensor) -> tuple[Tensor, Tensor]:
+        return self.vision_features(images), self.fine_grid(images)
 
     @property
     def lm_dtype(self) -> torch.dtype:
@@ -154,11 +178,14 @@ class TinyBackbone(Backbone):
 
     VOCAB = 256 + 4  # bytes + pad/bos/eos/unk
 
-    def __init__(self, vlm_layers: int = 4, hidden: int = 64, vision_positions: bool = False):
+    def __init__(self, vlm_layers: int = 4, hidden: int = 64, vision_positions: bool = False,
+                 fine_grid: bool = False):
         super().__init__()
         from transformers import LlamaConfig, LlamaModel
 
         self.feature_dim = 32
+        if fine_grid:
+            self.fine_side, self.fine_dim = 16, 16
         self.vision = nn.Sequential(
             nn.Conv2d(3, 16, 4, stride=4), nn.GELU(), nn.Conv2d(16, self.feature_dim, 2, stride=2), nn.GELU(),
             nn.AdaptiveAvgPool2d(8),
@@ -177,6 +204,11 @@ class TinyBackbone(Backbone):
     def vision_features(self, images: Tensor) -> Tensor:
         return self.vision(images * 2 - 1).flatten(2).transpose(1, 2)
 
+    def fine_grid(self, images: Tensor) -> Tensor:
+        if not self.fine_side:
+            return super().fine_grid(images)
+        return F.adaptive_avg_pool2d(self.vision[:2](images * 2 - 1), self.fine_side).flatten(2).transpose(1, 2)
+
 
 class NanoBackbone(Backbone):
     """EfficientNet-Lite0 + SmolLM2-135M-Instruct (first 15 of 30 layers), both pretrained and offline.
@@ -187,15 +219,21 @@ class NanoBackbone(Backbone):
     """
 
     STRIDE16_BLOCKS = 11  # blocks up to the last one at stride 16 (112 channels)
+    STRIDE8_BLOCKS = 5  # blocks up to the last one at stride 8 (40 channels; 16x16 at 128 px)
 
-    def __init__(self, vlm_layers: int | None = None, image_size: int = 256, vision_positions: bool = False):
+    def __init__(self, vlm_layers: int | None = None, image_size: int = 256, vision_positions: bool = False,
+                 fine_grid: bool = False):
         super().__init__()
         from smolmem.policy.nano_parts import load_efficientnet_lite0, load_smollm2
 
         if image_size not in (128, 256):
             raise ValueError(f"the nano backbone takes --policy.image_size 256 (default) or 128 (CPU mode), "
                              f"got {image_size}")
+        if fine_grid and image_size != 128:
+            raise ValueError("--policy.spatial_stride=8 (the stride-8 grid) needs --policy.image_size=128")
         self.image_size = image_size
+        if fine_grid:
+            self.fine_side, self.fine_dim = image_size // 8, 40
         self.vision = load_efficientnet_lite0().to(memory_format=torch.channels_last)  # faster depthwise convs on CPU
         self.feature_dim = 1280 if image_size == 256 else 112
         lm = load_smollm2()
@@ -211,18 +249,38 @@ class NanoBackbone(Backbone):
     def frozen_modules(self) -> list[nn.Module]:
         return [self.lm, self.vision]
 
-    def vision_features(self, images: Tensor) -> Tensor:
+    def _normalised(self, images: Tensor) -> Tensor:
         size = self.image_size
         if images.shape[-1] != size or images.shape[-2] != size:
             images = F.interpolate(images, size=(size, size), mode="bilinear", align_corners=False)
-        x = ((images - self.mean.to(images.dtype)) / self.std.to(images.dtype)).contiguous(
+        return ((images - self.mean.to(images.dtype)) / self.std.to(images.dtype)).contiguous(
             memory_format=torch.channels_last)
+
+    def _stem(self, images: Tensor) -> Tensor:
         net = self.vision
-        if size == 256:
-            x = net.extract_features(x)  # (N, 1280, 8, 8)
-        else:
-            x = net._swish(net._bn0(net._conv_stem(x)))
-            rate = net._global_params.drop_connect_rate or 0.0
-            for idx, block in enumerate(net._blocks[: self.STRIDE16_BLOCKS]):
-                x = block(x, drop_connect_rate=rate * idx / len(net._blocks) if rate else None)  # (N, 112, 8, 8)
+        return net._swish(net._bn0(net._conv_stem(self._normalised(images))))
+
+    def _blocks(self, x: Tensor, start: int, stop: int) -> Tensor:
+        net = self.vision
+        rate = net._global_params.drop_connect_rate or 0.0
+        for idx in range(start, stop):
+            x = net._blocks[idx](x, drop_connect_rate=rate * idx / len(net._blocks) if rate else None)
+        return x
+
+    @staticmethod
+    def _tokens(x: Tensor) -> Tensor:
         return x.flatten(2).transpose(1, 2).contiguous()
+
+    def vision_features(self, images: Tensor) -> Tensor:
+        if self.image_size == 256:
+            return self._tokens(self.vision.extract_features(self._normalised(images)))  # (N, 64, 1280)
+        return self._tokens(self._blocks(self._stem(images), 0, self.STRIDE16_BLOCKS))  # (N, 64, 112)
+
+    def fine_grid(self, images: Tensor) -> Tensor:
+        if not self.fine_side:
+            return super().fine_grid(images)
+        return self._tokens(self._blocks(self._stem(images), 0, self.STRIDE8_BLOCKS))  # (N, 256, 40)
+
+    def _both_grids(self, images: Tensor) -> tuple[Tensor, Tensor]:
+        fine = self._blocks(self._stem(images), 0, self.STRIDE8_BLOCKS)
+        return self._tokens(self._blocks(fine, self.STRIDE8_BLOCKS, self.STRIDE16_BLOCKS)), self._tokens(fine)

@@ -62,6 +62,9 @@ class SmolMemConfig(PreTrainedConfig):
     # Trainable spatial readout: this many instruction-conditioned keypoints per camera (expected (x, y) of a
     # softmax over the 8x8 grid, readout.py) join the expert's cross-attention. 0 = off.
     spatial_keypoints: int = 0
+    # The grid the keypoints read: 16 = the cached 8x8 tokens (stride 16 at 128 px); 8 = the nano backbone's
+    # 16x16 stride-8 map (40 channels, cached with the prefix), fine enough for a 2.5 cm cube.
+    spatial_stride: int = 16
     num_steps: int = 10  # Euler steps at inference
     time_beta_alpha: float = 1.5
     time_beta_beta: float = 1.0
@@ -100,6 +103,9 @@ class SmolMemConfig(PreTrainedConfig):
     # (bf16, ~160 KB per camera-frame for nano). Only valid without image augmentation.
     cache_vision_features: bool = False
     max_cached_frames: int = 20000
+    # With the whole prefix cached: keep every Nth frame's prefix only; a frame between reuses the last kept
+    # one (up to N-1 frames of observation lag, as a camera's latency). N times more frames fit in RAM.
+    prefix_cache_every: int = 1
     # CPU training: keep the connector and state projection at their (seeded) initialisation. The whole prefix
     # is then a fixed function of each frame, so with cache_vision_features its per-layer keys/values are cached
     # too and the frozen language model runs once per dataset frame instead of forward+backward every step.
@@ -131,6 +137,14 @@ class SmolMemConfig(PreTrainedConfig):
             raise ValueError(f"n_action_steps ({self.n_action_steps}) cannot exceed chunk_size ({self.chunk_size})")
         if self.spatial_keypoints < 0:
             raise ValueError(f"--policy.spatial_keypoints must be 0 (off) or a keypoint count, got {self.spatial_keypoints}")
+        if self.prefix_cache_every < 1:
+            raise ValueError(f"--policy.prefix_cache_every must be 1 (every frame) or more, got {self.prefix_cache_every}")
+        if self.spatial_stride not in (8, 16):
+            raise ValueError(f"--policy.spatial_stride must be 16 (the 8x8 tokens) or 8 (a 16x16 grid), "
+                             f"got {self.spatial_stride}")
+        if self.spatial_stride == 8 and not self.spatial_keypoints:
+            raise ValueError("--policy.spatial_stride=8 is the grid of the spatial readout: set "
+                             "--policy.spatial_keypoints too (e.g. 8)")
         if self.memory_consolidation not in ("merge", "fifo"):
             raise ValueError("--policy.memory_consolidation must be 'merge' or 'fifo'")
         if self.memory_fusion not in ("gate", "add"):

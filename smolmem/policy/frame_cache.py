@@ -21,14 +21,20 @@ from torch import Tensor
 from smolmem.policy.backbone import PrefixEncoding
 
 
-def frame_keys(index: Tensor | None, frame_index: Tensor | None, offsets: list[int], b: int) -> list[int] | None:
-    """Dataset index of every (sample, group frame) at position sample * G + frame; None without indices."""
+def frame_keys(index: Tensor | None, frame_index: Tensor | None, offsets: list[int], b: int, every: int = 1
+               ) -> list[int] | None:
+    """Dataset index of every (sample, group frame) at position sample * G + frame; None without indices.
+    With `every` > 1, each frame maps to the last one before it whose episode frame index is a multiple of
+    `every` (the frames whose prefixes are cached)."""
     if index is None or frame_index is None:
         return None
     off = torch.tensor(offsets, device=index.device)
     now, frame = index.reshape(b, 1).long(), frame_index.reshape(b, 1).long()
     # LeRobot clamps frames before the episode start to its first frame
-    return torch.where(frame + off >= 0, now + off, now - frame).flatten().tolist()
+    keys = torch.where(frame + off >= 0, now + off, now - frame)
+    if every > 1:
+        keys = keys - (frame + off).clamp(min=0) % every
+    return keys.flatten().tolist()
 
 
 class FrameCache:
@@ -59,7 +65,8 @@ def pack_prefix(enc: PrefixEncoding) -> list[tuple]:
         n = int(enc.prefix_mask[j].nonzero().max()) + 1
         items.append(([(k[j, :, :n].to(torch.bfloat16), v[j, :, :n].to(torch.bfloat16)) for k, v in enc.layer_kv],
                       enc.prefix_mask[j, :n], enc.visual_features[j].to(torch.bfloat16), enc.camera_mask[j],
-                      enc.cognitive[j], None if enc.imagined is None else enc.imagined[j].to(torch.bfloat16)))
+                      enc.cognitive[j], None if enc.imagined is None else enc.imagined[j].to(torch.bfloat16),
+                      None if enc.fine_features is None else enc.fine_features[j].to(torch.bfloat16)))
     return items
 
 
@@ -74,8 +81,10 @@ def unpack_prefix(items: list[tuple], dtype: torch.dtype) -> PrefixEncoding:
                  torch.stack([pad(it[0][layer][1]) for it in items]).to(dtype)) for layer in range(len(items[0][0]))]
     mask = torch.stack([F.pad(it[1], (0, length - it[1].shape[0])) for it in items])
     imagined = None if items[0][5] is None else torch.stack([it[5] for it in items]).float()
+    fine = None if items[0][6] is None else torch.stack([it[6] for it in items]).float()
     return PrefixEncoding(layer_kv, mask, torch.stack([it[2] for it in items]).float(),
-                          torch.stack([it[3] for it in items]), torch.stack([it[4] for it in items]).float(), imagined)
+                          torch.stack([it[3] for it in items]), torch.stack([it[4] for it in items]).float(), imagined,
+                          fine)
 
 
 PREFIX_FILE_FORMAT = "1"
@@ -96,6 +105,8 @@ def save_prefix_items(items: dict[int, tuple], path: Path, metadata: dict[str, s
         tensors[f"layer{layer}.v"] = torch.cat([it[0][layer][1] for it in its], dim=1)
     if its[0][5] is not None:
         tensors["imagined"] = torch.stack([it[5] for it in its])
+    if its[0][6] is not None:
+        tensors["fine_features"] = torch.stack([it[6] for it in its])
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
@@ -115,9 +126,9 @@ def load_prefix_items(path: Path) -> tuple[dict[int, tuple], dict[str, str]]:
     masks = t["prefix_mask"].split(lengths)
     kv = [(t[f"layer{i}.k"].split(lengths, dim=1), t[f"layer{i}.v"].split(lengths, dim=1))
           for i in range(int(meta["layers"]))]
-    imagined = t.get("imagined")
+    imagined, fine = t.get("imagined"), t.get("fine_features")
     items = {}
     for j, key in enumerate(t["index"].tolist()):
         items[key] = ([(k[j], v[j]) for k, v in kv], masks[j], t["visual_features"][j], t["camera_mask"][j],
-                      t["cognitive"][j], None if imagined is None else imagined[j])
+                      t["cognitive"][j], None if imagined is None else imagined[j], None if fine is None else fine[j])
     return items, meta

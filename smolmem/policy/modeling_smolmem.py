@@ -40,9 +40,13 @@ PRETRAINED_PREFIXES = ("model.backbone.lm.", "model.backbone.vision.")  # reload
 def make_backbone(config: SmolMemConfig) -> Backbone:
     if config.backbone == "tiny":
         return TinyBackbone(vlm_layers=2 * config.vlm_layers if config.vlm_layers else 4,
-                            vision_positions=config.vision_positions)
+                            vision_positions=config.vision_positions, fine_grid=config.spatial_stride == 8)
     if config.backbone == "nano":
-        return NanoBackbone(config.vlm_layers, config.image_size, config.vision_positions)
+        return NanoBackbone(config.vlm_layers, config.image_size, config.vision_positions,
+                            fine_grid=config.spatial_stride == 8)
+    if config.spatial_stride == 8:
+        raise ValueError("--policy.spatial_stride=8 needs --policy.backbone=nano (its 128-px stride-8 grid); "
+                         "smolvlm2's 64 tokens per frame are its only grid")
     from smolmem.policy.backbone_smolvlm2 import SmolVLM2Backbone
 
     return SmolVLM2Backbone(config.vlm_model_name, config.vlm_layers, config.image_size, config.load_vlm_weights)
@@ -62,7 +66,8 @@ def perceptual_mask(camera_mask: Tensor) -> Tensor:
 def _select(enc: PrefixEncoding, idx: Tensor | slice) -> PrefixEncoding:
     return PrefixEncoding([(k[idx], v[idx]) for k, v in enc.layer_kv], enc.prefix_mask[idx], enc.visual_features[idx],
                           enc.camera_mask[idx], enc.cognitive[idx],
-                          None if enc.imagined is None else enc.imagined[idx])
+                          None if enc.imagined is None else enc.imagined[idx],
+                          None if enc.fine_features is None else enc.fine_features[idx])
 
 
 class SmolMemModel(nn.Module):
@@ -99,8 +104,10 @@ class SmolMemModel(nn.Module):
                             prefix_self_attn=config.prefix_self_attn)
         self.expert = ActionExpert(shape, action_dim, config.chunk_size)
         if config.spatial_keypoints:  # built last: the other parts keep their seeded initialisation
-            self.readout = SpatialReadout(bb.feature_dim, bb.kv_heads * bb.head_dim, d, num_cameras,
-                                          config.spatial_keypoints)
+            fine = config.spatial_stride == 8
+            self.readout = SpatialReadout(bb.fine_dim if fine else bb.feature_dim, bb.kv_heads * bb.head_dim, d,
+                                          num_cameras, config.spatial_keypoints, side=bb.fine_side if fine else 8,
+                                          fine=fine)
 
     def encode(self, images: Tensor, camera_mask: Tensor, state: Tensor, lang_ids: Tensor, lang_mask: Tensor,
                features: Tensor | None = None) -> PrefixEncoding:
@@ -398,6 +405,11 @@ class SmolMemPolicy(PreTrainedPolicy):
         frame_index = self._frame_index(batch)
         keys = frame_keys(batch.get("index"), frame_index, offsets, b) if self.config.cache_vision_features else None
         if keys is not None and prefix_cached:
+            if self.config.prefix_cache_every > 1:
+                if images is not None:  # a missing key would be encoded from another frame's images
+                    raise SmolMemError("--policy.prefix_cache_every > 1 trains on prefixes encoded before the first "
+                                       "step: run training through `python -m smolmem.training.prefill`")
+                keys = frame_keys(batch["index"], frame_index, offsets, b, self.config.prefix_cache_every)
             enc = self._cached_prefix(keys, inputs)
         else:
             if images is None:

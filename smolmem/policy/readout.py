@@ -1,5 +1,6 @@
-"""`SpatialReadout`: trainable, instruction-conditioned keypoints — where in each camera's 8x8 grid the
-things the instruction names are — as extra tokens for the action expert.
+"""`SpatialReadout`: trainable, instruction-conditioned keypoints — where in each camera's grid (the cached 8x8
+tokens, or with `fine` the vision tower's stride-8 16x16 map) the things the instruction names are — as extra
+tokens for the action expert.
 
 The frozen prefix says what each visual token shows, but the expert cannot regress a position from it:
 values carry no coordinates and the connector is frozen (docs/results.md, "Why PickPlace fails"). As a
@@ -38,9 +39,9 @@ def instruction_values(enc: PrefixEncoding) -> tuple[Tensor, Tensor]:
 
 class SpatialReadout(nn.Module):
     def __init__(self, feature_dim: int, lang_dim: int, out_dim: int, num_cameras: int, keypoints: int = 8,
-                 width: int = 128, heads: int = 4, side: int = 8):
+                 width: int = 128, heads: int = 4, side: int = 8, fine: bool = False):
         super().__init__()
-        self.keypoints, self.width, self.heads = keypoints, width, heads
+        self.keypoints, self.width, self.heads, self.fine = keypoints, width, heads, fine
         self.feat_norm = nn.LayerNorm(feature_dim)
         self.lang_norm = nn.LayerNorm(lang_dim)
         self.lang_k = nn.Linear(lang_dim, width, bias=False)
@@ -66,11 +67,12 @@ class SpatialReadout(nn.Module):
 
     def forward(self, enc: PrefixEncoding) -> tuple[Tensor, Tensor, Tensor]:
         """Tokens (B, C*K, out_dim), their mask (B, C*K) and the keypoints (B, C, K, 2) in [-1, 1]."""
-        feats = self.feat_norm(enc.visual_features.float())  # (B, C, 64, F)
+        grid = enc.fine_features if self.fine else enc.visual_features
+        feats = self.feat_norm(grid.float())  # (B, C, side * side, F)
         b, c = feats.shape[:2]
         q = self.conditioned_queries(*instruction_values(enc))  # (B, K, W)
         logits = torch.einsum("bkw,bcnw->bckn", q, self.cell_k(feats)) * self.width**-0.5
-        weights = logits.softmax(-1)  # over the 64 cells of each camera
+        weights = logits.softmax(-1)  # over the cells of each camera
         xy = weights @ self.coords  # (B, C, K, 2)
         seen = weights @ self.cell_v(feats)  # (B, C, K, W)
         tokens = self.out(torch.cat([seen, xy], dim=-1)) + self.slot[:c]

@@ -74,12 +74,28 @@ class PrefixCachedDataset(LeRobotDataset):
         return reader
 
 
+def frames_to_cache(dataset: LeRobotDataset, every: int) -> int:
+    """How many of the dataset's frames have their prefix cached: every `every`th of each episode, from its first."""
+    if every == 1:
+        return dataset.num_frames
+    episodes = dataset.episodes if dataset.episodes is not None else range(dataset.meta.total_episodes)
+    lengths = [int(dataset.meta.episodes[i]["length"]) for i in episodes]
+    return sum(-(-n // every) for n in lengths)
+
+
 def wants_prefill(policy: Any, dataset: Any) -> bool:
     """A SmolMem policy-stage run with the whole prefix cached, on a map-style dataset that fits the cache."""
     cfg = getattr(policy, "config", None)
-    return (getattr(policy, "name", None) == "smolmem" and cfg.cache_vision_features and cfg.freeze_connector
-            and cfg.training_stage == "policy" and type(dataset) is LeRobotDataset
-            and dataset.num_frames <= cfg.max_cached_frames)
+    if not (getattr(policy, "name", None) == "smolmem" and cfg.cache_vision_features and cfg.freeze_connector
+            and cfg.training_stage == "policy" and type(dataset) is LeRobotDataset):
+        return False
+    needed = frames_to_cache(dataset, cfg.prefix_cache_every)
+    if needed > cfg.max_cached_frames and cfg.prefix_cache_every > 1:
+        raise SmolMemError(f"the dataset needs {needed} cached prefixes (every {cfg.prefix_cache_every}th of "
+                           f"{dataset.num_frames} frames), more than --policy.max_cached_frames="
+                           f"{cfg.max_cached_frames}: raise it (~290 KB of RAM each for nano at 128 px) or "
+                           "--policy.prefix_cache_every")
+    return needed <= cfg.max_cached_frames
 
 
 def episode_frames(dataset: LeRobotDataset, ep_idx: int) -> dict[str, Any]:
@@ -110,12 +126,17 @@ def prefill_prefix_cache(policy: Any, dataset: LeRobotDataset, preprocessor: Cal
     """Encode every frame of `dataset` into the policy's prefix cache; returns the frames cached."""
     episodes = dataset.episodes if dataset.episodes is not None else range(dataset.meta.total_episodes)
     total, done, cached = dataset.num_frames, 0, len(policy.prefix_cache)
+    every = policy.config.prefix_cache_every
     device = next(policy.parameters()).device
     amp = torch.autocast(device.type, dtype=torch.bfloat16, enabled=bool(policy.config.use_amp))
     for ep_idx in episodes:
         frames = episode_frames(dataset, ep_idx)
         n = len(frames["index"])
-        for lo in range(0, n, FRAMES_PER_BATCH):
+        if every > 1:
+            keep = (frames["frame_index"] % every == 0).nonzero().flatten()
+            frames = {k: v[keep] if isinstance(v, torch.Tensor) else [v[i] for i in keep.tolist()]
+                      for k, v in frames.items()}
+        for lo in range(0, len(frames["index"]), FRAMES_PER_BATCH):
             part = {k: v[lo:lo + FRAMES_PER_BATCH] for k, v in frames.items()}
             with torch.no_grad(), amp:
                 cached = policy.fill_prefix_cache(preprocessor(part))
@@ -136,7 +157,8 @@ def prefix_fingerprint(policy: Any, dataset: LeRobotDataset) -> str:
             h.update(name.encode())
             h.update(t.detach().float().contiguous().cpu().numpy().tobytes())
     settings = {k: getattr(cfg, k) for k in ("backbone", "vlm_model_name", "image_size", "vlm_layers",
-                                             "tokenizer_max_length", "use_world_model", "world_model_horizon")}
+                                             "tokenizer_max_length", "use_world_model", "world_model_horizon",
+                                             "spatial_stride", "prefix_cache_every")}
     h.update(json.dumps(settings, sort_keys=True).encode())
     for stat in ("mean", "std"):
         h.update(np.asarray(dataset.meta.stats.get("observation.state", {}).get(stat, [])).tobytes())
@@ -163,12 +185,13 @@ def prefill_for_training(policy: Any, dataset: Any, preprocessor: Callable[[dict
     if not wants_prefill(policy, dataset):
         return
     start, last = time.perf_counter(), [0.0]
+    needed = frames_to_cache(dataset, policy.config.prefix_cache_every)
     shared_dir = os.environ.get(SHARED_CACHE_ENV)
     shared = None
     if shared_dir:
         fingerprint = prefix_fingerprint(policy, dataset)
         shared = Path(shared_dir) / f"prefix-{fingerprint}.safetensors"
-        if shared.is_file() and _load_shared(policy, shared, fingerprint, dataset.num_frames):
+        if shared.is_file() and _load_shared(policy, shared, fingerprint, needed):
             dataset.__class__ = PrefixCachedDataset
             return
 
@@ -179,7 +202,7 @@ def prefill_for_training(policy: Any, dataset: Any, preprocessor: Callable[[dict
             logger.info(f"prefill: encoded {done}/{total} frames ({now - start:.0f} s)")
 
     cached = prefill_prefix_cache(policy, dataset, preprocessor, report)
-    if cached >= dataset.num_frames:
+    if cached >= needed:
         dataset.__class__ = PrefixCachedDataset
         logger.info(f"prefill: all {cached} frames cached in {time.perf_counter() - start:.0f} s; "
                     "the data loader skips the videos")
