@@ -205,8 +205,6 @@ class TinyBackbone(Backbone):
         return self.vision(images * 2 - 1).flatten(2).transpose(1, 2)
 
     def fine_grid(self, images: Tensor) -> Tensor:
-        if not self.fine_side:
-            return super().fine_grid(images)
         return F.adaptive_avg_pool2d(self.vision[:2](images * 2 - 1), self.fine_side).flatten(2).transpose(1, 2)
 
 
@@ -277,8 +275,6 @@ class NanoBackbone(Backbone):
         return self._tokens(self._blocks(self._stem(images), 0, self.STRIDE16_BLOCKS))  # (N, 64, 112)
 
     def fine_grid(self, images: Tensor) -> Tensor:
-        if not self.fine_side:
-            return super().fine_grid(images)
         return self._tokens(self._blocks(self._stem(images), 0, self.STRIDE8_BLOCKS))  # (N, 256, 40)
 
     def _both_grids(self, images: Tensor) -> tuple[Tensor, Tensor]:

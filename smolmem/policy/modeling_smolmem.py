@@ -403,13 +403,13 @@ class SmolMemPolicy(PreTrainedPolicy):
         frame_valid = ~state_pad.bool() if state_pad is not None else torch.ones(b, g, dtype=torch.bool,
                                                                                   device=state.device)
         frame_index = self._frame_index(batch)
-        keys = frame_keys(batch.get("index"), frame_index, offsets, b) if self.config.cache_vision_features else None
+        every = self.config.prefix_cache_every if prefix_cached else 1
+        keys = (frame_keys(batch.get("index"), frame_index, offsets, b, every) if self.config.cache_vision_features
+                else None)
         if keys is not None and prefix_cached:
-            if self.config.prefix_cache_every > 1:
-                if images is not None:  # a missing key would be encoded from another frame's images
-                    raise SmolMemError("--policy.prefix_cache_every > 1 trains on prefixes encoded before the first "
-                                       "step: run training through `python -m smolmem.training.prefill`")
-                keys = frame_keys(batch["index"], frame_index, offsets, b, self.config.prefix_cache_every)
+            if every > 1 and images is not None:  # a missing key would be encoded from another frame's images
+                raise SmolMemError("--policy.prefix_cache_every > 1 trains on prefixes encoded before the first "
+                                   "step: run training through `python -m smolmem.training.prefill`")
             enc = self._cached_prefix(keys, inputs)
         else:
             if images is None:
