@@ -29,6 +29,10 @@ def add_parser(sub) -> None:
     rec.add_argument("--cue-cycle", action="store_true",
                      help="CueRecall: record each layout K times, cueing each spot once, so only the cue tells the "
                           "target (layouts use seeds SEED, SEED+1, ...)")
+    rec.add_argument("--environment-state", action="store_true",
+                     help="also record the sim's privileged observation.environment_state (object and goal "
+                          "position: labels for perception work, or a policy's upper bound). LeRobot's ACT and "
+                          "Diffusion take it as an input when present, so baselines on it are privileged too")
     rec.add_argument("--push", action="store_true", help="push the dataset to the Hugging Face Hub when done")
     rec.add_argument("--private", action="store_true", help="with --push: create a private dataset repo")
     rec.set_defaults(func=cmd_record)
@@ -134,6 +138,7 @@ def cmd_record(args) -> int:
         image_size=args.image_size, cameras=_cameras(args), seed=args.seed,
         domain_randomization=not args.no_randomization, resume=args.resume, task_kwargs=_task_kwargs(args),
         commit_every=max(1, args.commit_every), cue_cycle=args.cue_cycle,
+        environment_state=args.environment_state,
     )
     bar = tqdm(total=args.episodes, desc=f"recording {args.robot} {args.task}", unit="ep")
     skipped = 0

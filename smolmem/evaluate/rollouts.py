@@ -45,6 +45,7 @@ class EvalSpec:
     image_size: int | None = None  # None: the checkpoint's image size
     cameras: list[str] | None = None  # None: the checkpoint's twin cameras (top, wrist), else both
     rename_map: dict[str, str] = field(default_factory=dict)
+    environment_state: bool | None = None  # None: whether the checkpoint reads observation.environment_state
     policy_overrides: dict = field(default_factory=dict)  # e.g. {"inference_dtype": "bfloat16"}
 
     def seeds(self) -> list[int]:
@@ -55,11 +56,13 @@ def env_config(spec: EvalSpec):
     from smolmem.lerobot_plugins.env_config import SmolMemEnvConfig
     from smolmem.sim.env import CAMERAS
 
-    return SmolMemEnvConfig(task=spec.task, image_size=spec.image_size or 128, cameras=list(spec.cameras or CAMERAS))
+    return SmolMemEnvConfig(task=spec.task, image_size=spec.image_size or 128, cameras=list(spec.cameras or CAMERAS),
+                            environment_state=bool(spec.environment_state))
 
 
 def resolve_inputs(spec: EvalSpec, policy_cfg) -> EvalSpec:
-    """Fill image size and cameras from what the checkpoint was trained on (unless given)."""
+    """Fill image size, cameras and the privileged environment state from what the checkpoint was trained on
+    (unless given)."""
     from dataclasses import replace
 
     from smolmem.sim.env import CAMERAS
@@ -70,7 +73,9 @@ def resolve_inputs(spec: EvalSpec, policy_cfg) -> EvalSpec:
     cams = spec.cameras or ([c for c in trained if c in CAMERAS] if set(trained) <= set(CAMERAS) and not renamed_to
                             else list(CAMERAS))
     size = spec.image_size or (int(next(iter(visual.values())).shape[-1]) if visual else 128)
-    return replace(spec, cameras=cams, image_size=size)
+    env_state = (spec.environment_state if spec.environment_state is not None
+                 else "observation.environment_state" in policy_cfg.input_features)
+    return replace(spec, cameras=cams, image_size=size, environment_state=env_state)
 
 
 def load_policy_config(path: str):
@@ -97,6 +102,10 @@ def check_features(policy_cfg, env_cfg, rename_map: dict[str, str]) -> None:
     missing = sorted(expected - provided)
     optional = {f"observation.images.{c}" for c in getattr(policy_cfg, "optional_cameras", [])}
     missing = [k for k in missing if k not in optional]
+    if "observation.environment_state" in missing:
+        raise SmolMemError("the checkpoint reads the sim's privileged observation.environment_state: evaluate it "
+                           "with the twin's state on (smolmem eval does so unless told otherwise; lerobot-eval: "
+                           "--env.environment_state=true)")
     if missing:
         extra = sorted(provided - expected)
         hint = (f" --rename-map '{{\"{extra[0]}\": \"{missing[0]}\"}}'" if extra else "")

@@ -6,9 +6,10 @@ from dataclasses import dataclass, field
 
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
-from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 
 from smolmem.sim.arms import MOTOR_NAMES
+from smolmem.sim.tasks.base import ENVIRONMENT_STATE_NAMES
 
 
 @EnvConfig.register_subclass("smolmem")
@@ -22,6 +23,9 @@ class SmolMemEnvConfig(EnvConfig):
     cameras: list[str] = field(default_factory=lambda: ["top", "wrist"])
     domain_randomization: bool = True
     episode_length: int | None = None
+    # The task's privileged state (where the object is and where it goes) as observation.environment_state,
+    # for a checkpoint trained on it (`--policy.use_environment_state=true`).
+    environment_state: bool = False
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
 
@@ -37,6 +41,10 @@ class SmolMemEnvConfig(EnvConfig):
             "agent_pos": OBS_STATE,
             **{f"pixels/{cam}": f"{OBS_IMAGES}.{cam}" for cam in self.cameras},
         }
+        if self.environment_state:
+            self.features["environment_state"] = PolicyFeature(type=FeatureType.ENV,
+                                                               shape=(len(ENVIRONMENT_STATE_NAMES),))
+            self.features_map["environment_state"] = OBS_ENV_STATE
 
     @property
     def package_name(self) -> str:
@@ -49,7 +57,7 @@ class SmolMemEnvConfig(EnvConfig):
     @property
     def gym_kwargs(self) -> dict:
         kwargs = {"image_size": self.image_size, "cameras": tuple(self.cameras),
-                  "domain_randomization": self.domain_randomization}
+                  "domain_randomization": self.domain_randomization, "environment_state": self.environment_state}
         if self.episode_length:
             kwargs["max_episode_steps"] = self.episode_length
         return kwargs

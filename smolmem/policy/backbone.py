@@ -38,6 +38,7 @@ class PrefixEncoding:
     cognitive: Tensor  # (B, hidden)
     imagined: Tensor | None = None  # (B, C*64, feature_dim): the frozen world model's tokens, when cached
     fine_features: Tensor | None = None  # (B, C, side*side, fine_dim): a finer frozen grid, for the spatial readout
+    env_state: Tensor | None = None  # (B, E): the sim's privileged state, from the batch (never cached)
 
 
 def grid_positions(side: int = 8, frequencies: int = 4) -> Tensor:

@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass, field
 import torch
 from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig, OptimizerConfig
+from lerobot.utils.constants import OBS_ENV_STATE
 
 BACKBONES = ("smolvlm2", "nano", "tiny")
 CHECKPOINT_FORMAT = 1  # bump when a change makes older checkpoints load wrongly
@@ -36,6 +37,7 @@ class SmolMemConfig(PreTrainedConfig):
     n_action_steps: int = 50
     normalization_mapping: dict[str, NormalizationMode] = field(default_factory=lambda: {
         "VISUAL": NormalizationMode.IDENTITY, "STATE": NormalizationMode.MEAN_STD, "ACTION": NormalizationMode.MEAN_STD,
+        "ENV": NormalizationMode.MEAN_STD,
     })
     # Cameras that may be absent at run time; they are masked out explicitly (never zero-filled).
     optional_cameras: list[str] = field(default_factory=list)
@@ -65,6 +67,10 @@ class SmolMemConfig(PreTrainedConfig):
     # The grid the keypoints read: 16 = the cached 8x8 tokens (stride 16 at 128 px); 8 = the nano backbone's
     # 16x16 stride-8 map (40 channels, cached with the prefix), fine enough for a 2.5 cm cube.
     spatial_stride: int = 16
+    # Privileged, for twins only: the sim's observation.environment_state (object and goal position, recorded
+    # with `smolmem sim record --environment-state`) as one more expert token. An upper bound for a policy that
+    # has to see the layout, not a policy to deploy. Off: the key is dropped from the inputs if a dataset has it.
+    use_environment_state: bool = False
     num_steps: int = 10  # Euler steps at inference
     time_beta_alpha: float = 1.5
     time_beta_beta: float = 1.0
@@ -190,6 +196,11 @@ class SmolMemConfig(PreTrainedConfig):
             raise ValueError("SmolMem needs at least one camera (observation.images.<name>) in the dataset")
         if self.action_feature is None:
             raise ValueError("SmolMem needs an 'action' feature")
+        if self.use_environment_state and self.env_state_feature is None:
+            raise ValueError("--policy.use_environment_state=true needs observation.environment_state in the dataset: "
+                             "record the twin with `smolmem sim record --environment-state`")
+        if not self.use_environment_state:  # privileged: read only when asked for
+            self.input_features.pop(OBS_ENV_STATE, None)
 
     def get_optimizer_preset(self) -> AdamWConfig:
         return FusedAdamWConfig(lr=self.optimizer_lr, betas=self.optimizer_betas, eps=self.optimizer_eps,

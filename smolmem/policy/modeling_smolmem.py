@@ -20,7 +20,7 @@ import torch
 import torch.nn.functional as F
 from lerobot.policies.common.flow_matching import euler_integrate, sample_noise, sample_time_beta
 from lerobot.policies.pretrained import PreTrainedPolicy
-from lerobot.utils.constants import ACTION, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS, OBS_STATE
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS, OBS_STATE
 from torch import Tensor, nn
 
 from smolmem.errors import SmolMemError
@@ -67,7 +67,8 @@ def _select(enc: PrefixEncoding, idx: Tensor | slice) -> PrefixEncoding:
     return PrefixEncoding([(k[idx], v[idx]) for k, v in enc.layer_kv], enc.prefix_mask[idx], enc.visual_features[idx],
                           enc.camera_mask[idx], enc.cognitive[idx],
                           None if enc.imagined is None else enc.imagined[idx],
-                          None if enc.fine_features is None else enc.fine_features[idx])
+                          None if enc.fine_features is None else enc.fine_features[idx],
+                          None if enc.env_state is None else enc.env_state[idx])
 
 
 class SmolMemModel(nn.Module):
@@ -83,7 +84,7 @@ class SmolMemModel(nn.Module):
         width = int(bb.hidden * config.expert_width_multiplier)
         self.num_tokens = num_cameras * TOKENS_PER_FRAME
         self.streams = config.memory_on or config.use_world_model  # perceptual/cognitive tokens reach the expert
-        self.uses_extra = self.streams or config.spatial_keypoints > 0
+        self.uses_extra = self.streams or config.spatial_keypoints > 0 or config.use_environment_state
         if self.streams:
             self.per_in = nn.Linear(bb.feature_dim, d)
             self.cog_in = nn.Linear(bb.hidden, d)
@@ -108,6 +109,9 @@ class SmolMemModel(nn.Module):
             self.readout = SpatialReadout(bb.fine_dim if fine else bb.feature_dim, bb.kv_heads * bb.head_dim, d,
                                           num_cameras, config.spatial_keypoints, side=bb.fine_side if fine else 8,
                                           fine=fine)
+        if config.use_environment_state:  # built last too
+            self.env_state_in = nn.Sequential(nn.Linear(config.env_state_feature.shape[0], d), nn.GELU(),
+                                              nn.Linear(d, d))
 
     def encode(self, images: Tensor, camera_mask: Tensor, state: Tensor, lang_ids: Tensor, lang_mask: Tensor,
                features: Tensor | None = None) -> PrefixEncoding:
@@ -134,6 +138,9 @@ class SmolMemModel(nn.Module):
             keypoints, keypoint_mask, _ = self.readout(enc)
             tokens.append(keypoints)
             masks.append(keypoint_mask)
+        if hasattr(self, "env_state_in"):
+            tokens.append(self.env_state_in(enc.env_state.float())[:, None])
+            masks.append(torch.ones(enc.env_state.shape[0], 1, dtype=torch.bool, device=enc.env_state.device))
         return torch.cat(tokens, dim=1), torch.cat(masks, dim=1)
 
     def memory_step(self, enc: PrefixEncoding, bank: BankState, t: Tensor
@@ -322,6 +329,17 @@ class SmolMemPolicy(PreTrainedPolicy):
         return self.model.encode(images.flatten(0, 1), cam_mask.repeat_interleave(g, 0), state.flatten(0, 1),
                                  lang_ids.repeat_interleave(g, 0), lang_mask.repeat_interleave(g, 0), features)
 
+    def _attach_env_state(self, enc: PrefixEncoding, batch: dict[str, Tensor], last_only: bool = False) -> None:
+        """Give the encoding (B*G rows, sample-major) the batch's privileged environment state, when used."""
+        if not self.config.use_environment_state:
+            return
+        env_state = batch.get(OBS_ENV_STATE)
+        if env_state is None:
+            raise SmolMemError(f"this policy reads {OBS_ENV_STATE} (the sim's privileged state) and the batch has "
+                               "none: evaluate it on a twin with --env.environment_state=true (smolmem eval sets it)")
+        env_state = env_state if env_state.dim() == 3 else env_state[:, None]
+        enc.env_state = (env_state[:, -1:] if last_only else env_state).flatten(0, 1).to(enc.cognitive.device)
+
     def _frame_index(self, batch: dict[str, Tensor]) -> Tensor | None:
         """Each sample's frame index in its episode: given, or from the timestamp LeRobot's processors keep."""
         if "frame_index" in batch:
@@ -416,6 +434,7 @@ class SmolMemPolicy(PreTrainedPolicy):
                 raise SmolMemError("the batch has no images and no frame index to find cached prefixes by")
             features = self._cached_features(keys, images) if keys is not None else None
             enc = self._encode_frames(images, cam_mask, state, lang_ids, lang_mask, features)
+        self._attach_env_state(enc, batch)
         now = torch.zeros(b, device=state.device) if frame_index is None else frame_index.reshape(b).float()
         actions, action_pad = batch[ACTION], batch.get(f"{ACTION}_is_pad")
         if actions.shape[-1] != self.action_dim:
@@ -488,6 +507,7 @@ class SmolMemPolicy(PreTrainedPolicy):
         self._apply_inference_dtype()
         images, cam_mask, state, lang_ids, lang_mask = self._inputs(batch)
         enc = self._encode_frames(images[:, -1:], cam_mask, state[:, -1:], lang_ids, lang_mask)
+        self._attach_env_state(enc, batch, last_only=True)
         t = torch.full((enc.cognitive.shape[0],), float(self._step), device=enc.cognitive.device)
         # bf16 fast path: retrieval, consolidation and imagination under autocast (fp32 weights and bank)
         fast = torch.autocast(enc.cognitive.device.type, dtype=torch.bfloat16) if self._bf16 else nullcontext()

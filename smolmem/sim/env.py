@@ -1,7 +1,9 @@
 """The twin as a Gymnasium env: LeRobot's joint names and units, `top`/`wrist` cameras, seeded resets.
 
 Observation: {"pixels": {camera: uint8 HxWx3}, "agent_pos": float32[6]} in LeRobot units (degrees,
-gripper 0-100); action: float32[6] joint targets in the same units, as a real so10x_follower takes.
+gripper 0-100), and with `environment_state=True` the task's privileged "environment_state" (float32[6], see
+`ENVIRONMENT_STATE_NAMES`: labels for perception, or an upper bound for a policy); action: float32[6] joint
+targets in the same units, as a real so10x_follower takes.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from smolmem.sim.arms import MOTOR_NAMES, get_arm
 from smolmem.sim.randomization import AppearanceRandomizer, RandomizationConfig
 from smolmem.sim.scene import SIM_FPS, SUBSTEPS, compile_scene, new_scene_spec
 from smolmem.sim.tasks import TASKS, Task
+from smolmem.sim.tasks.base import ENVIRONMENT_STATE_NAMES
 
 CAMERAS = ("top", "wrist")
 IMAGE_SIZES = (64, 96, 128, 160, 192, 224, 256)
@@ -29,7 +32,8 @@ class TwinEnv(gym.Env):
 
     def __init__(self, task: str = "PickPlace", robot: str = "so101", image_size: int = 128,
                  cameras: tuple[str, ...] | list[str] = CAMERAS, domain_randomization: bool = True,
-                 render_mode: str = "rgb_array", max_episode_steps: int | None = None, **task_kwargs):
+                 render_mode: str = "rgb_array", max_episode_steps: int | None = None,
+                 environment_state: bool = False, **task_kwargs):
         if task not in TASKS:
             raise SmolMemError(f"unknown task '{task}': choose one of {', '.join(TASKS)}")
         if image_size not in IMAGE_SIZES:
@@ -43,6 +47,7 @@ class TwinEnv(gym.Env):
         self.image_size = image_size
         self.camera_names = tuple(cameras)
         self.render_mode = render_mode
+        self.environment_state = environment_state
 
         spec = new_scene_spec(self.arm, image_size)
         self.task_spec.build(spec)
@@ -58,10 +63,14 @@ class TwinEnv(gym.Env):
         low, high = self.arm.action_bounds()
         self.action_space = gym.spaces.Box(low=low, high=high, dtype=np.float32)
         img = gym.spaces.Box(0, 255, shape=(image_size, image_size, 3), dtype=np.uint8)
-        self.observation_space = gym.spaces.Dict({
+        spaces = {
             "pixels": gym.spaces.Dict(dict.fromkeys(self.camera_names, img)),
             "agent_pos": gym.spaces.Box(-np.inf, np.inf, shape=(len(MOTOR_NAMES),), dtype=np.float32),
-        })
+        }
+        if environment_state:
+            spaces["environment_state"] = gym.spaces.Box(-np.inf, np.inf, shape=(len(ENVIRONMENT_STATE_NAMES),),
+                                                         dtype=np.float32)
+        self.observation_space = gym.spaces.Dict(spaces)
         self.rest_q = self.arm.from_lerobot(np.array(self.arm.rest_pose_deg))
         self.step_count = 0
         self.episode = None
@@ -145,10 +154,13 @@ class TwinEnv(gym.Env):
             self._renderer = None
 
     def _observation(self) -> dict:
-        return {
+        obs = {
             "pixels": {c: self.render_camera(c) for c in self.camera_names},
             "agent_pos": self.joint_positions(),
         }
+        if self.environment_state:
+            obs["environment_state"] = self.task_spec.environment_state(self.model, self.data)
+        return obs
 
     def _info(self, success: bool) -> dict:
         return {"is_success": bool(success), "task": self.instruction, "step": self.step_count}

@@ -27,6 +27,7 @@ from smolmem.sim import env_id
 from smolmem.sim.arms import MOTOR_NAMES, get_arm
 from smolmem.sim.experts import run_expert_episode
 from smolmem.sim.scene import SIM_FPS
+from smolmem.sim.tasks.base import ENVIRONMENT_STATE_NAMES
 
 logger = logging.getLogger(__name__)
 
@@ -59,6 +60,9 @@ class RecordConfig:
     # CueRecall episodes come in groups of K that share one layout and cue each of its K spots once, so the
     # layout tells nothing about the target: only the cue does (a policy cannot fit them by memorising layouts).
     cue_cycle: bool = False
+    # Also record the task's privileged state as observation.environment_state (position labels for
+    # perception, or an upper-bound policy). Off by default: LeRobot's ACT and Diffusion read it as an input.
+    environment_state: bool = False
 
     @property
     def turns(self) -> list[str]:
@@ -78,12 +82,16 @@ class RecordConfig:
         return list(dict.fromkeys(self.turns))
 
 
-def dataset_features(image_size: int, cameras: tuple[str, ...]) -> dict:
-    """LeRobot feature schema of a twin dataset (the same keys a real so10x_follower records)."""
+def dataset_features(image_size: int, cameras: tuple[str, ...], environment_state: bool = False) -> dict:
+    """LeRobot feature schema of a twin dataset (the same keys a real so10x_follower records, and optionally the
+    sim's privileged observation.environment_state)."""
     features = {
         "observation.state": {"dtype": "float32", "shape": (len(MOTOR_NAMES),), "names": MOTOR_FEATURE_NAMES},
         "action": {"dtype": "float32", "shape": (len(MOTOR_NAMES),), "names": MOTOR_FEATURE_NAMES},
     }
+    if environment_state:
+        features["observation.environment_state"] = {"dtype": "float32", "shape": (len(ENVIRONMENT_STATE_NAMES),),
+                                                     "names": ENVIRONMENT_STATE_NAMES}
     for cam in cameras:
         features[f"observation.images.{cam}"] = {
             "dtype": "video", "shape": (image_size, image_size, 3), "names": ["height", "width", "channels"],
@@ -117,10 +125,10 @@ def record_dataset(cfg: RecordConfig, progress: Callable[[int, int, bool], None]
     root = Path(cfg.root)
     check_output_root(root, cfg.resume)
     envs = {task: gym.make(env_id(arm.name, task), image_size=cfg.image_size, cameras=cfg.cameras,
-                           domain_randomization=cfg.domain_randomization,
+                           domain_randomization=cfg.domain_randomization, environment_state=cfg.environment_state,
                            **((cfg.task_kwargs or {}) if task == "CueRecall" else {})) for task in cfg.tasks}
     turns = cfg.turns
-    features = dataset_features(cfg.image_size, cfg.cameras)
+    features = dataset_features(cfg.image_size, cfg.cameras, cfg.environment_state)
     queue_size = max(env.unwrapped.max_episode_steps for env in envs.values()) + 2  # an episode's frames + sentinel
     done = 0
     attempt = 0
@@ -218,6 +226,8 @@ def _run_episode(env: gym.Env, seed: int, options: dict | None = None) -> tuple[
     def keep(obs: dict, action, info: dict) -> None:
         frame = {"observation.state": obs["agent_pos"], "action": action, "task": info["task"]}
         frame.update({f"observation.images.{cam}": img for cam, img in obs["pixels"].items()})
+        if "environment_state" in obs:
+            frame["observation.environment_state"] = obs["environment_state"]
         frames.append(frame)
 
     return frames, run_expert_episode(env, seed, options=options, on_step=keep)
@@ -227,7 +237,7 @@ def _write_record_state(root: Path, cfg: RecordConfig, next_seed_offset: int) ->
     """Remember how the dataset was made and how many seeds were consumed, so a resume continues them."""
     state = {"robot": cfg.robot, "task": cfg.task, "seed": cfg.seed, "next_seed_offset": next_seed_offset,
              "domain_randomization": cfg.domain_randomization, "task_kwargs": cfg.task_kwargs or {},
-             "cue_cycle": cfg.cue_cycle}
+             "cue_cycle": cfg.cue_cycle, "environment_state": cfg.environment_state}
     path = root / RECORD_STATE
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(state, indent=2))
@@ -240,6 +250,11 @@ def _read_record_state(root: Path) -> dict:
 
 
 def _check_compatible(meta, features: dict, root: Path) -> None:
+    env_key = "observation.environment_state"
+    if (env_key in meta.features) != (env_key in features):
+        have = "records" if env_key in meta.features else "does not record"
+        raise SmolMemError(f"cannot resume {root}: it {have} {env_key}; resume with the same --environment-state "
+                           "setting as the first run, or record to a new --root")
     for key, feat in features.items():
         have = meta.features.get(key)
         if have is None or tuple(have["shape"]) != tuple(feat["shape"]):

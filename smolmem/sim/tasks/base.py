@@ -17,6 +17,9 @@ COLORS: dict[str, tuple[float, float, float]] = {
     "purple": (0.55, 0.2, 0.75),
     "orange": (1.0, 0.5, 0.05),
 }
+# The privileged `environment_state` every task reports (metres, radians, world frame): where the thing to act
+# on is and where it has to go. A policy that reads it is an upper bound for one that must see it.
+ENVIRONMENT_STATE_NAMES = ["object.x", "object.y", "object.z", "object.yaw", "goal.x", "goal.y"]
 
 
 @dataclass
@@ -54,8 +57,18 @@ class Task(abc.ABC):
         """Update anything that changes with time (e.g. a cue's visibility) before physics runs; default: nothing."""
 
     @abc.abstractmethod
+    def environment_state(self, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+        """This step's privileged state, float32 in the order of `ENVIRONMENT_STATE_NAMES`."""
+
+    @abc.abstractmethod
     def evaluate(self, model: mujoco.MjModel, data: mujoco.MjData, tcp: np.ndarray) -> tuple[bool, bool]:
         """Return (success, failed) after a step."""
+
+
+def body_state(data: mujoco.MjData, body: int) -> list[float]:
+    """A body's (x, y, z) and yaw (about the world z axis)."""
+    w, x, y, z = data.xquat[body]
+    return [*data.xpos[body], float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))]
 
 
 def add_cube(spec: mujoco.MjSpec, name: str, rgba=(0.8, 0.1, 0.1, 1.0)) -> None:

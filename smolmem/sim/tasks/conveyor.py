@@ -9,7 +9,17 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from smolmem.sim.tasks.base import COLORS, CUBE_HALF, EpisodeState, Task, add_bowl, add_cube, body_geoms, set_free_pose
+from smolmem.sim.tasks.base import (
+    COLORS,
+    CUBE_HALF,
+    EpisodeState,
+    Task,
+    add_bowl,
+    add_cube,
+    body_geoms,
+    body_state,
+    set_free_pose,
+)
 
 BELT_X = 0.215
 BELT_TOP = 0.01
@@ -65,6 +75,9 @@ class Conveyor(Task):
             "cube_start": np.array([BELT_X, y0, BELT_TOP + CUBE_HALF]), "velocity": np.array([0.0, direction * speed, 0]),
             "bowl_xy": self.bowl_xy.copy(),
         })
+
+    def environment_state(self, model, data) -> np.ndarray:
+        return np.array([*body_state(data, self.cube_body), *self.bowl_xy], dtype=np.float32)
 
     def evaluate(self, model, data, tcp) -> tuple[bool, bool]:
         cube = data.xpos[self.cube_body]

@@ -85,6 +85,11 @@ class CueRecall(Task):
             lit = i == self.cue_index and step < self.cue_steps
             model.geom_rgba[g] = CUE_RGBA if lit else self.base_rgba
 
+    def environment_state(self, model, data) -> np.ndarray:
+        """The cued spot, as object and goal: the answer the memory has to keep, at every step."""
+        x, y = self.spots[self.cue_index]
+        return np.array([x, y, 0.0, 0.0, x, y], dtype=np.float32)
+
     def evaluate(self, model, data, tcp) -> tuple[bool, bool]:
         if tcp[2] > TOUCH_HEIGHT:
             return False, False

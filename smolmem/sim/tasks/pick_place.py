@@ -14,6 +14,7 @@ from smolmem.sim.tasks.base import (
     add_cube,
     add_pad,
     body_geoms,
+    body_state,
     sample_separated,
     set_free_pose,
 )
@@ -71,6 +72,10 @@ class PickPlace(Task):
             "cube_xy": np.asarray(cube_xy), "cube_yaw": float(cube_yaw), "target_xy": self.target_xy,
             "use_bowl": use_bowl,
         })
+
+    def environment_state(self, model, data) -> np.ndarray:
+        """The named cube (not the distractor) and the bowl's or target's centre."""
+        return np.array([*body_state(data, self.cube_body), *self.target_xy], dtype=np.float32)
 
     def evaluate(self, model, data, tcp) -> tuple[bool, bool]:
         cube = data.xpos[self.cube_body]

@@ -1,0 +1,138 @@
+"""The sim's privileged observation.environment_state: what the twins report, record and evaluate with, and the
+policy that reads it only when asked to."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from lerobot.configs.types import FeatureType, PolicyFeature
+from lerobot.utils.constants import OBS_ENV_STATE
+
+from smolmem.errors import SmolMemError
+from smolmem.sim.env import TwinEnv
+from smolmem.sim.tasks.base import ENVIRONMENT_STATE_NAMES
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_policy import frame_batch, make_config, train_batch  # noqa: E402
+
+BIN = Path(sys.executable).parent
+
+
+def test_pick_place_reports_the_named_cube_not_the_distractor_and_the_target():
+    env = TwinEnv(task="PickPlace", image_size=64, environment_state=True)
+    obs, _ = env.reset(seed=5)
+    state = obs["environment_state"]
+    assert state.shape == (len(ENVIRONMENT_STATE_NAMES),) and state.dtype == np.float32
+    assert env.observation_space["environment_state"].contains(state)
+    ex = env.episode.extras
+    np.testing.assert_allclose(state[:2], ex["cube_xy"], atol=1e-4)
+    np.testing.assert_allclose(state[3], ex["cube_yaw"], atol=1e-4)
+    np.testing.assert_allclose(state[4:], ex["target_xy"], atol=1e-6)
+    assert np.linalg.norm(state[:2] - env.data.body("distractor").xpos[:2]) > 0.05
+    assert "environment_state" not in TwinEnv(task="PickPlace", image_size=64).reset(seed=5)[0]  # opt-in
+
+
+def test_the_state_is_live_and_cue_recall_reports_the_cued_spot():
+    env = TwinEnv(task="Conveyor", image_size=64, environment_state=True)
+    first = env.reset(seed=2)[0]["environment_state"]
+    for _ in range(10):
+        later = env.step(env.joint_positions())[0]["environment_state"]
+    assert abs(later[1] - first[1]) > 1e-3  # the cube rides the belt
+    np.testing.assert_allclose(later[4:], first[4:])  # the bowl stays
+    env = TwinEnv(task="CueRecall", image_size=64, environment_state=True)
+    for cue in range(3):
+        state = env.reset(seed=1, options={"cue_index": cue})[0]["environment_state"]
+        np.testing.assert_allclose(state[[0, 1]], env.episode.extras["spots"][cue], atol=1e-6)
+
+
+def env_state_config(**kw):
+    config = make_config(use_memory=False, use_world_model=False, **kw)
+    config.input_features[OBS_ENV_STATE] = PolicyFeature(FeatureType.ENV, (len(ENVIRONMENT_STATE_NAMES),))
+    return config
+
+
+def test_the_policy_reads_the_state_only_when_asked_and_it_changes_the_actions(tmp_path):
+    from smolmem.policy.modeling_smolmem import SmolMemPolicy
+
+    torch.manual_seed(0)
+    plain = SmolMemPolicy(env_state_config())
+    assert OBS_ENV_STATE not in plain.config.input_features and not hasattr(plain.model, "env_state_in")
+    torch.manual_seed(0)
+    policy = SmolMemPolicy(env_state_config(use_environment_state=True))
+    batch = train_batch(policy)
+    batch[OBS_ENV_STATE] = torch.randn(2, 1, len(ENVIRONMENT_STATE_NAMES))
+    loss, _ = policy.forward(batch)
+    loss.backward()
+    assert policy.model.env_state_in[0].weight.grad.abs().sum() > 0
+    policy.eval()
+    frame, noise = frame_batch(1), torch.randn(1, 10, 6)
+    chunks = []
+    for value in (0.0, 1.0):
+        policy.reset()
+        chunks.append(policy.predict_action_chunk({**frame, OBS_ENV_STATE: torch.full((1, 6), value)}, noise=noise))
+    assert (chunks[0] - chunks[1]).abs().max() > 1e-4
+    policy.save_pretrained(tmp_path / "env")
+    loaded = SmolMemPolicy.from_pretrained(tmp_path / "env").eval()
+    assert OBS_ENV_STATE in loaded.config.input_features
+    torch.testing.assert_close(loaded.predict_action_chunk({**frame, OBS_ENV_STATE: torch.ones(1, 6)}, noise=noise),
+                               chunks[1])
+    with pytest.raises(SmolMemError, match="environment_state=true"):
+        loaded.reset()
+        loaded.predict_action_chunk(frame, noise=noise)
+
+
+def test_asking_for_the_state_without_it_in_the_dataset_is_a_clear_error():
+    from smolmem.policy.modeling_smolmem import SmolMemPolicy
+
+    with pytest.raises(ValueError, match="--environment-state"):
+        SmolMemPolicy(make_config(use_environment_state=True))
+
+
+def test_recording_with_the_state_and_resuming_without_it(tmp_path):
+    from smolmem.sim.record import RecordConfig, record_dataset
+
+    root = tmp_path / "pp"
+    ds = record_dataset(RecordConfig(repo_id="local/pp_env", root=root, task="PickPlace", episodes=1, image_size=64,
+                                     environment_state=True))
+    assert ds.meta.features[OBS_ENV_STATE]["names"] == ENVIRONMENT_STATE_NAMES
+    env = TwinEnv(task="PickPlace", image_size=64)
+    env.reset(seed=0)  # episode 0 is seed 0
+    first, last = ds[0][OBS_ENV_STATE].numpy(), ds[ds.meta.total_frames - 1][OBS_ENV_STATE].numpy()
+    np.testing.assert_allclose(first[:2], env.episode.extras["cube_xy"], atol=1e-4)
+    np.testing.assert_allclose(last[:2], env.episode.extras["target_xy"], atol=0.035)  # the expert delivered it
+    with pytest.raises(SmolMemError, match="same --environment-state"):
+        record_dataset(RecordConfig(repo_id="local/pp_env", root=root, task="PickPlace", episodes=2, image_size=64,
+                                    resume=True))
+
+
+@pytest.mark.slow
+def test_a_policy_trained_on_the_state_is_evaluated_with_it(tmp_path):
+    """Record, lerobot-train, then `smolmem eval`: it turns the twin's state on by itself (the key is normalised
+    and reaches the policy, or the rollout fails)."""
+    from smolmem.evaluate.rollouts import EvalSpec, evaluate
+    from smolmem.sim.record import RecordConfig, record_dataset
+
+    ds = record_dataset(RecordConfig(repo_id="local/pp_env", root=tmp_path / "pp", task="PickPlace", episodes=1,
+                                     image_size=64, environment_state=True))
+    out = tmp_path / "run"
+    proc = subprocess.run([str(BIN / "lerobot-train"), "--policy.type=smolmem", "--policy.backbone=tiny",
+                           "--policy.chunk_size=10", "--policy.n_action_steps=10", "--policy.use_memory=false",
+                           "--policy.use_world_model=false", "--policy.use_environment_state=true",
+                           "--policy.push_to_hub=false", "--policy.device=cpu", f"--dataset.repo_id={ds.repo_id}",
+                           f"--dataset.root={ds.root}", "--steps=2", "--batch_size=2", "--num_workers=0",
+                           f"--output_dir={out}", "--save_freq=2"],
+                          capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    ckpt = out / "checkpoints" / "last" / "pretrained_model"
+    steps = json.loads((ckpt / "policy_preprocessor.json").read_text())["steps"]
+    normalizer = next(s["config"] for s in steps if s["registry_name"] == "normalizer_processor")
+    assert OBS_ENV_STATE in normalizer["features"] and normalizer["norm_map"]["ENV"] == "MEAN_STD"
+    info = evaluate(EvalSpec(policy_path=str(ckpt), task="SO101PickPlace-v0", episodes=1, videos=0, image_size=64))
+    assert info["spec"]["environment_state"] is True and len(info["per_episode"]) == 1
+    with pytest.raises(SmolMemError, match="environment_state"):
+        evaluate(EvalSpec(policy_path=str(ckpt), task="SO101PickPlace-v0", episodes=1, videos=0, image_size=64,
+                          environment_state=False))
