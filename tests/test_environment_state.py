@@ -49,6 +49,24 @@ def test_the_state_is_live_and_cue_recall_reports_the_cued_spot():
         np.testing.assert_allclose(state[[0, 1]], env.episode.extras["spots"][cue], atol=1e-6)
 
 
+def test_state_noise_is_a_per_episode_offset_that_leaves_the_layout_alone():
+    exact = TwinEnv(task="PickPlace", image_size=64, environment_state=True)
+    noisy = TwinEnv(task="PickPlace", image_size=64, environment_state=True, environment_state_noise=0.02)
+    offsets = []
+    for seed in range(20):
+        obs_exact, _ = exact.reset(seed=seed)
+        obs_noisy, _ = noisy.reset(seed=seed)
+        np.testing.assert_array_equal(obs_exact["pixels"]["top"], obs_noisy["pixels"]["top"])  # the same layout
+        offset = obs_noisy["environment_state"] - obs_exact["environment_state"]
+        np.testing.assert_allclose(offset[[2, 3]], 0.0)  # height and yaw untouched
+        step = [env.step(env.joint_positions())[0]["environment_state"] for env in (noisy, exact)]
+        np.testing.assert_allclose(step[0] - step[1], offset, atol=1e-5)  # constant within the episode
+        offsets.append(offset[[0, 1, 4, 5]])
+    assert 0.01 < np.std(offsets) < 0.03  # about the asked 2 cm
+    with pytest.raises(SmolMemError, match="needs environment_state=True"):
+        TwinEnv(task="PickPlace", image_size=64, environment_state_noise=0.01)
+
+
 def env_state_config(**kw):
     config = make_config(use_memory=False, use_world_model=False, **kw)
     config.input_features[OBS_ENV_STATE] = PolicyFeature(FeatureType.ENV, (len(ENVIRONMENT_STATE_NAMES),))
@@ -61,6 +79,11 @@ def test_the_policy_reads_the_state_only_when_asked_and_it_changes_the_actions(t
     torch.manual_seed(0)
     plain = SmolMemPolicy(env_state_config())
     assert OBS_ENV_STATE not in plain.config.input_features and not hasattr(plain.model, "env_state_in")
+    plain.save_pretrained(tmp_path / "plain")
+    from smolmem.evaluate.rollouts import EvalSpec, evaluate
+
+    with pytest.raises(SmolMemError, match="applies to a checkpoint that reads"):
+        evaluate(EvalSpec(policy_path=str(tmp_path / "plain"), task="SO101PickPlace-v0", environment_state_noise=0.01))
     torch.manual_seed(0)
     policy = SmolMemPolicy(env_state_config(use_environment_state=True))
     batch = train_batch(policy)
@@ -133,6 +156,9 @@ def test_a_policy_trained_on_the_state_is_evaluated_with_it(tmp_path):
     assert OBS_ENV_STATE in normalizer["features"] and normalizer["norm_map"]["ENV"] == "MEAN_STD"
     info = evaluate(EvalSpec(policy_path=str(ckpt), task="SO101PickPlace-v0", episodes=1, videos=0, image_size=64))
     assert info["spec"]["environment_state"] is True and len(info["per_episode"]) == 1
-    with pytest.raises(SmolMemError, match="environment_state"):
+    with pytest.raises(SmolMemError, match="privileged observation.environment_state"):
         evaluate(EvalSpec(policy_path=str(ckpt), task="SO101PickPlace-v0", episodes=1, videos=0, image_size=64,
                           environment_state=False))
+    noisy = evaluate(EvalSpec(policy_path=str(ckpt), task="SO101PickPlace-v0", episodes=1, videos=0, image_size=64,
+                              environment_state_noise=0.01))
+    assert noisy["spec"]["environment_state_noise"] == 0.01

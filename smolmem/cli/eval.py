@@ -31,6 +31,9 @@ def add_parser(sub) -> None:
                    help="comma-separated twin cameras (default: the ones the checkpoint was trained on)")
     p.add_argument("--rename-map", default="{}", help='JSON map of task keys to checkpoint keys, e.g. '
                                                       '\'{"observation.images.top": "observation.images.front"}\'')
+    p.add_argument("--state-noise-cm", type=float, default=0.0,
+                   help="for a checkpoint that reads the sim's privileged environment state: offset its object and "
+                        "goal position by a Gaussian of this many cm per episode, as a perception error would")
     p.add_argument("--bf16", action="store_true", help="SmolMem: bf16 inference (--policy.inference_dtype=bfloat16)")
     p.set_defaults(func=cmd_eval)
 
@@ -61,7 +64,8 @@ def cmd_eval(args) -> int:
                     start_seed=args.seed, workers=args.workers, videos=args.videos, output_dir=args.output,
                     device=args.device, image_size=args.image_size,
                     cameras=args.cameras.split(",") if args.cameras else None,
-                    rename_map=rename, policy_overrides={"inference_dtype": "bfloat16"} if args.bf16 else {})
+                    rename_map=rename, policy_overrides={"inference_dtype": "bfloat16"} if args.bf16 else {},
+                    environment_state_noise=args.state_noise_cm / 100)
     bar = tqdm(total=args.episodes, desc=f"eval {spec.task}", unit="ep")
     wins = 0
 

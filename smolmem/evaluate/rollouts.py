@@ -46,6 +46,7 @@ class EvalSpec:
     cameras: list[str] | None = None  # None: the checkpoint's twin cameras (top, wrist), else both
     rename_map: dict[str, str] = field(default_factory=dict)
     environment_state: bool | None = None  # None: whether the checkpoint reads observation.environment_state
+    environment_state_noise: float = 0.0  # metres: a per-episode error of that state (how precise must perception be)
     policy_overrides: dict = field(default_factory=dict)  # e.g. {"inference_dtype": "bfloat16"}
 
     def seeds(self) -> list[int]:
@@ -57,7 +58,8 @@ def env_config(spec: EvalSpec):
     from smolmem.sim.env import CAMERAS
 
     return SmolMemEnvConfig(task=spec.task, image_size=spec.image_size or 128, cameras=list(spec.cameras or CAMERAS),
-                            environment_state=bool(spec.environment_state))
+                            environment_state=bool(spec.environment_state),
+                            environment_state_noise=spec.environment_state_noise)
 
 
 def resolve_inputs(spec: EvalSpec, policy_cfg) -> EvalSpec:
@@ -263,6 +265,9 @@ def evaluate(spec: EvalSpec, progress: Callable[[dict], None] | None = None) -> 
         raise SmolMemError("--episodes must be at least 1")
     policy_cfg = load_policy_config(spec.policy_path)  # fail fast, before any process starts
     spec = resolve_inputs(spec, policy_cfg)
+    if spec.environment_state_noise and not spec.environment_state:
+        raise SmolMemError("a state noise applies to a checkpoint that reads the sim's observation.environment_state "
+                           "(--policy.use_environment_state=true); this one does not")
     check_features(policy_cfg, env_config(spec), spec.rename_map)
     seeds = spec.seeds()
     workers = max(1, min(spec.workers, len(seeds)))

@@ -26,6 +26,7 @@ class SmolMemEnvConfig(EnvConfig):
     # The task's privileged state (where the object is and where it goes) as observation.environment_state,
     # for a checkpoint trained on it (`--policy.use_environment_state=true`).
     environment_state: bool = False
+    environment_state_noise: float = 0.0  # metres: a per-episode offset of its object and goal (x, y)
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
 
@@ -57,7 +58,8 @@ class SmolMemEnvConfig(EnvConfig):
     @property
     def gym_kwargs(self) -> dict:
         kwargs = {"image_size": self.image_size, "cameras": tuple(self.cameras),
-                  "domain_randomization": self.domain_randomization, "environment_state": self.environment_state}
+                  "domain_randomization": self.domain_randomization, "environment_state": self.environment_state,
+                  "environment_state_noise": self.environment_state_noise}
         if self.episode_length:
             kwargs["max_episode_steps"] = self.episode_length
         return kwargs

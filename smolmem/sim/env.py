@@ -3,7 +3,8 @@
 Observation: {"pixels": {camera: uint8 HxWx3}, "agent_pos": float32[6]} in LeRobot units (degrees,
 gripper 0-100), and with `environment_state=True` the task's privileged "environment_state" (float32[6], see
 `ENVIRONMENT_STATE_NAMES`: labels for perception, or an upper bound for a policy); action: float32[6] joint
-targets in the same units, as a real so10x_follower takes.
+targets in the same units, as a real so10x_follower takes. `environment_state_noise=σ` (metres) offsets its
+object and goal (x, y) by a Gaussian draw per episode, as a perception error would (a constant bias, not jitter).
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ class TwinEnv(gym.Env):
     def __init__(self, task: str = "PickPlace", robot: str = "so101", image_size: int = 128,
                  cameras: tuple[str, ...] | list[str] = CAMERAS, domain_randomization: bool = True,
                  render_mode: str = "rgb_array", max_episode_steps: int | None = None,
-                 environment_state: bool = False, **task_kwargs):
+                 environment_state: bool = False, environment_state_noise: float = 0.0, **task_kwargs):
         if task not in TASKS:
             raise SmolMemError(f"unknown task '{task}': choose one of {', '.join(TASKS)}")
         if image_size not in IMAGE_SIZES:
@@ -47,7 +48,12 @@ class TwinEnv(gym.Env):
         self.image_size = image_size
         self.camera_names = tuple(cameras)
         self.render_mode = render_mode
+        if environment_state_noise < 0 or (environment_state_noise and not environment_state):
+            raise SmolMemError("environment_state_noise is a standard deviation in metres (>= 0) of the "
+                               "environment state: it needs environment_state=True")
         self.environment_state = environment_state
+        self.environment_state_noise = environment_state_noise
+        self._state_offset = np.zeros(len(ENVIRONMENT_STATE_NAMES), dtype=np.float32)
 
         spec = new_scene_spec(self.arm, image_size)
         self.task_spec.build(spec)
@@ -88,7 +94,8 @@ class TwinEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         episode_seed = int(self.np_random.integers(2**31 - 1))
-        layout_seq, appearance_seq, cue_seq = np.random.SeedSequence(episode_seed).spawn(3)
+        # a fourth stream leaves the first three (and so every layout) as they were
+        layout_seq, appearance_seq, cue_seq, noise_seq = np.random.SeedSequence(episode_seed).spawn(4)
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[self.handles.arm_qpos] = self.rest_q
         self.data.ctrl[:] = self.rest_q
@@ -97,6 +104,9 @@ class TwinEnv(gym.Env):
                                        np.random.default_rng(cue_seq), options or {})
         self.instruction = self.episode.instruction
         self.step_count = 0
+        if self.environment_state_noise:
+            xy = np.random.default_rng(noise_seq).normal(0.0, self.environment_state_noise, 4)
+            self._state_offset[[0, 1, 4, 5]] = xy
         mujoco.mj_forward(self.model, self.data)
         return self._observation(), self._info(False)
 
@@ -159,7 +169,7 @@ class TwinEnv(gym.Env):
             "agent_pos": self.joint_positions(),
         }
         if self.environment_state:
-            obs["environment_state"] = self.task_spec.environment_state(self.model, self.data)
+            obs["environment_state"] = self.task_spec.environment_state(self.model, self.data) + self._state_offset
         return obs
 
     def _info(self, success: bool) -> dict:
