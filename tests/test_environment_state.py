@@ -14,7 +14,7 @@ from lerobot.utils.constants import OBS_ENV_STATE
 
 from smolmem.errors import SmolMemError
 from smolmem.sim.env import TwinEnv
-from smolmem.sim.tasks.base import ENVIRONMENT_STATE_NAMES
+from smolmem.sim.tasks.base import ENVIRONMENT_STATE_NAMES, environment_state_kind, environment_state_names
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_policy import frame_batch, make_config, train_batch  # noqa: E402
@@ -23,7 +23,7 @@ BIN = Path(sys.executable).parent
 
 
 def test_pick_place_reports_the_named_cube_not_the_distractor_and_the_target():
-    env = TwinEnv(task="PickPlace", image_size=64, environment_state=True)
+    env = TwinEnv(task="PickPlace", image_size=64, environment_state="live")
     obs, _ = env.reset(seed=5)
     state = obs["environment_state"]
     assert state.shape == (len(ENVIRONMENT_STATE_NAMES),) and state.dtype == np.float32
@@ -36,22 +36,28 @@ def test_pick_place_reports_the_named_cube_not_the_distractor_and_the_target():
     assert "environment_state" not in TwinEnv(task="PickPlace", image_size=64).reset(seed=5)[0]  # opt-in
 
 
-def test_the_state_is_live_and_cue_recall_reports_the_cued_spot():
-    env = TwinEnv(task="Conveyor", image_size=64, environment_state=True)
-    first = env.reset(seed=2)[0]["environment_state"]
+def test_live_state_follows_the_object_and_layout_state_holds_the_first_frame():
+    live = TwinEnv(task="Conveyor", image_size=64, environment_state="live")
+    layout = TwinEnv(task="Conveyor", image_size=64, environment_state="layout")
+    first = live.reset(seed=2)[0]["environment_state"]
+    np.testing.assert_array_equal(layout.reset(seed=2)[0]["environment_state"], first)
     for _ in range(10):
-        later = env.step(env.joint_positions())[0]["environment_state"]
+        later = live.step(live.joint_positions())[0]["environment_state"]
+        held = layout.step(layout.joint_positions())[0]["environment_state"]
     assert abs(later[1] - first[1]) > 1e-3  # the cube rides the belt
     np.testing.assert_allclose(later[4:], first[4:])  # the bowl stays
-    env = TwinEnv(task="CueRecall", image_size=64, environment_state=True)
+    np.testing.assert_array_equal(held, first)
+    with pytest.raises(SmolMemError, match="must be one of"):
+        TwinEnv(task="Conveyor", image_size=64, environment_state="true")
+    env = TwinEnv(task="CueRecall", image_size=64, environment_state="live")
     for cue in range(3):
         state = env.reset(seed=1, options={"cue_index": cue})[0]["environment_state"]
         np.testing.assert_allclose(state[[0, 1]], env.episode.extras["spots"][cue], atol=1e-6)
 
 
 def test_state_noise_is_a_per_episode_offset_that_leaves_the_layout_alone():
-    exact = TwinEnv(task="PickPlace", image_size=64, environment_state=True)
-    noisy = TwinEnv(task="PickPlace", image_size=64, environment_state=True, environment_state_noise=0.02)
+    exact = TwinEnv(task="PickPlace", image_size=64, environment_state="live")
+    noisy = TwinEnv(task="PickPlace", image_size=64, environment_state="live", environment_state_noise=0.02)
     offsets = []
     for seed in range(20):
         obs_exact, _ = exact.reset(seed=seed)
@@ -63,7 +69,7 @@ def test_state_noise_is_a_per_episode_offset_that_leaves_the_layout_alone():
         np.testing.assert_allclose(step[0] - step[1], offset, atol=1e-5)  # constant within the episode
         offsets.append(offset[[0, 1, 4, 5]])
     assert 0.01 < np.std(offsets) < 0.03  # about the asked 2 cm
-    with pytest.raises(SmolMemError, match="needs environment_state=True"):
+    with pytest.raises(SmolMemError, match="needs environment_state='layout' or 'live'"):
         TwinEnv(task="PickPlace", image_size=64, environment_state_noise=0.01)
 
 
@@ -103,7 +109,7 @@ def test_the_policy_reads_the_state_only_when_asked_and_it_changes_the_actions(t
     assert OBS_ENV_STATE in loaded.config.input_features
     torch.testing.assert_close(loaded.predict_action_chunk({**frame, OBS_ENV_STATE: torch.ones(1, 6)}, noise=noise),
                                chunks[1])
-    with pytest.raises(SmolMemError, match="environment_state=true"):
+    with pytest.raises(SmolMemError, match="environment_state=layout or live"):
         loaded.reset()
         loaded.predict_action_chunk(frame, noise=noise)
 
@@ -120,16 +126,18 @@ def test_recording_with_the_state_and_resuming_without_it(tmp_path):
 
     root = tmp_path / "pp"
     ds = record_dataset(RecordConfig(repo_id="local/pp_env", root=root, task="PickPlace", episodes=1, image_size=64,
-                                     environment_state=True))
-    assert ds.meta.features[OBS_ENV_STATE]["names"] == ENVIRONMENT_STATE_NAMES
+                                     environment_state="live"))
+    assert ds.meta.features[OBS_ENV_STATE]["names"] == environment_state_names("live")
+    assert environment_state_kind(ds.meta.features[OBS_ENV_STATE]["names"]) == "live"
     env = TwinEnv(task="PickPlace", image_size=64)
     env.reset(seed=0)  # episode 0 is seed 0
     first, last = ds[0][OBS_ENV_STATE].numpy(), ds[ds.meta.total_frames - 1][OBS_ENV_STATE].numpy()
     np.testing.assert_allclose(first[:2], env.episode.extras["cube_xy"], atol=1e-4)
     np.testing.assert_allclose(last[:2], env.episode.extras["target_xy"], atol=0.035)  # the expert delivered it
-    with pytest.raises(SmolMemError, match="same --environment-state"):
-        record_dataset(RecordConfig(repo_id="local/pp_env", root=root, task="PickPlace", episodes=2, image_size=64,
-                                    resume=True))
+    for other in (None, "layout"):
+        with pytest.raises(SmolMemError, match="same --environment-state"):
+            record_dataset(RecordConfig(repo_id="local/pp_env", root=root, task="PickPlace", episodes=2,
+                                        image_size=64, resume=True, environment_state=other))
 
 
 @pytest.mark.slow
@@ -140,7 +148,9 @@ def test_a_policy_trained_on_the_state_is_evaluated_with_it(tmp_path):
     from smolmem.sim.record import RecordConfig, record_dataset
 
     ds = record_dataset(RecordConfig(repo_id="local/pp_env", root=tmp_path / "pp", task="PickPlace", episodes=1,
-                                     image_size=64, environment_state=True))
+                                     image_size=64, environment_state="layout"))
+    states = torch.stack([ds[i][OBS_ENV_STATE] for i in range(ds.meta.total_frames)])
+    assert (states == states[0]).all()  # held from the first frame
     out = tmp_path / "run"
     proc = subprocess.run([str(BIN / "lerobot-train"), "--policy.type=smolmem", "--policy.backbone=tiny",
                            "--policy.chunk_size=10", "--policy.n_action_steps=10", "--policy.use_memory=false",
@@ -155,10 +165,11 @@ def test_a_policy_trained_on_the_state_is_evaluated_with_it(tmp_path):
     normalizer = next(s["config"] for s in steps if s["registry_name"] == "normalizer_processor")
     assert OBS_ENV_STATE in normalizer["features"] and normalizer["norm_map"]["ENV"] == "MEAN_STD"
     info = evaluate(EvalSpec(policy_path=str(ckpt), task="SO101PickPlace-v0", episodes=1, videos=0, image_size=64))
-    assert info["spec"]["environment_state"] is True and len(info["per_episode"]) == 1
+    assert json.loads((ckpt / "config.json").read_text())["environment_state_kind"] == "layout"
+    assert info["spec"]["environment_state"] == "layout" and len(info["per_episode"]) == 1
     with pytest.raises(SmolMemError, match="privileged observation.environment_state"):
         evaluate(EvalSpec(policy_path=str(ckpt), task="SO101PickPlace-v0", episodes=1, videos=0, image_size=64,
-                          environment_state=False))
+                          environment_state="off"))
     noisy = evaluate(EvalSpec(policy_path=str(ckpt), task="SO101PickPlace-v0", episodes=1, videos=0, image_size=64,
                               environment_state_noise=0.01))
     assert noisy["spec"]["environment_state_noise"] == 0.01

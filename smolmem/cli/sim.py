@@ -29,10 +29,11 @@ def add_parser(sub) -> None:
     rec.add_argument("--cue-cycle", action="store_true",
                      help="CueRecall: record each layout K times, cueing each spot once, so only the cue tells the "
                           "target (layouts use seeds SEED, SEED+1, ...)")
-    rec.add_argument("--environment-state", action="store_true",
+    rec.add_argument("--environment-state", nargs="?", const="layout", choices=("layout", "live"), default=None,
                      help="also record the sim's privileged observation.environment_state (object and goal "
-                          "position: labels for perception work, or a policy's upper bound). LeRobot's ACT and "
-                          "Diffusion take it as an input when present, so baselines on it are privileged too")
+                          "position): 'layout' (the default: held from the first frame; a policy's upper bound) or "
+                          "'live' (every frame; labels for perception). LeRobot's ACT and Diffusion take it as an "
+                          "input when present, so baselines on it are privileged too")
     rec.add_argument("--push", action="store_true", help="push the dataset to the Hugging Face Hub when done")
     rec.add_argument("--private", action="store_true", help="with --push: create a private dataset repo")
     rec.set_defaults(func=cmd_record)

@@ -45,7 +45,7 @@ class EvalSpec:
     image_size: int | None = None  # None: the checkpoint's image size
     cameras: list[str] | None = None  # None: the checkpoint's twin cameras (top, wrist), else both
     rename_map: dict[str, str] = field(default_factory=dict)
-    environment_state: bool | None = None  # None: whether the checkpoint reads observation.environment_state
+    environment_state: str | None = None  # "layout", "live" or "off"; None: what the checkpoint reads (or off)
     environment_state_noise: float = 0.0  # metres: a per-episode error of that state (how precise must perception be)
     policy_overrides: dict = field(default_factory=dict)  # e.g. {"inference_dtype": "bfloat16"}
 
@@ -58,7 +58,7 @@ def env_config(spec: EvalSpec):
     from smolmem.sim.env import CAMERAS
 
     return SmolMemEnvConfig(task=spec.task, image_size=spec.image_size or 128, cameras=list(spec.cameras or CAMERAS),
-                            environment_state=bool(spec.environment_state),
+                            environment_state=spec.environment_state if spec.environment_state != "off" else None,
                             environment_state_noise=spec.environment_state_noise)
 
 
@@ -75,8 +75,9 @@ def resolve_inputs(spec: EvalSpec, policy_cfg) -> EvalSpec:
     cams = spec.cameras or ([c for c in trained if c in CAMERAS] if set(trained) <= set(CAMERAS) and not renamed_to
                             else list(CAMERAS))
     size = spec.image_size or (int(next(iter(visual.values())).shape[-1]) if visual else 128)
-    env_state = (spec.environment_state if spec.environment_state is not None
-                 else "observation.environment_state" in policy_cfg.input_features)
+    env_state = spec.environment_state
+    if env_state is None and "observation.environment_state" in policy_cfg.input_features:
+        env_state = getattr(policy_cfg, "environment_state_kind", None) or "live"
     return replace(spec, cameras=cams, image_size=size, environment_state=env_state)
 
 
@@ -107,7 +108,7 @@ def check_features(policy_cfg, env_cfg, rename_map: dict[str, str]) -> None:
     if "observation.environment_state" in missing:
         raise SmolMemError("the checkpoint reads the sim's privileged observation.environment_state: evaluate it "
                            "with the twin's state on (smolmem eval does so unless told otherwise; lerobot-eval: "
-                           "--env.environment_state=true)")
+                           "--env.environment_state=layout or live, as it was trained)")
     if missing:
         extra = sorted(provided - expected)
         hint = (f" --rename-map '{{\"{extra[0]}\": \"{missing[0]}\"}}'" if extra else "")

@@ -24,8 +24,8 @@ class SmolMemEnvConfig(EnvConfig):
     domain_randomization: bool = True
     episode_length: int | None = None
     # The task's privileged state (where the object is and where it goes) as observation.environment_state,
-    # for a checkpoint trained on it (`--policy.use_environment_state=true`).
-    environment_state: bool = False
+    # "layout" (at the first frame) or "live", for a checkpoint trained on it (`--policy.use_environment_state=true`).
+    environment_state: str | None = None
     environment_state_noise: float = 0.0  # metres: a per-episode offset of its object and goal (x, y)
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)

@@ -71,6 +71,7 @@ class SmolMemConfig(PreTrainedConfig):
     # with `smolmem sim record --environment-state`) as one more expert token. An upper bound for a policy that
     # has to see the layout, not a policy to deploy. Off: the key is dropped from the inputs if a dataset has it.
     use_environment_state: bool = False
+    environment_state_kind: str | None = None  # "layout" or "live": taken from the dataset; evaluation gives the same
     num_steps: int = 10  # Euler steps at inference
     time_beta_alpha: float = 1.5
     time_beta_beta: float = 1.0

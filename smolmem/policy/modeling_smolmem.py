@@ -237,6 +237,11 @@ class SmolMemPolicy(PreTrainedPolicy):
         meta = kwargs.get("dataset_meta")
         if meta is not None and getattr(meta, "fps", None):
             config.dataset_fps = float(meta.fps)
+        if meta is not None and config.use_environment_state:  # evaluation must give the kind it was trained on
+            names = getattr(meta, "features", {}).get(OBS_ENV_STATE, {}).get("names") or []
+            kinds = {str(n).split(".", 1)[0] for n in names}  # twins name them "<kind>.object.x", ...
+            if len(kinds) == 1 and kinds <= {"layout", "live"}:
+                config.environment_state_kind = kinds.pop()
         self._warned_no_frame_index = False
         self._feature_cache = FrameCache(config.max_cached_frames)  # frame -> frozen vision features
         self._prefix_cache = FrameCache(config.max_cached_frames)  # frame -> whole prefix (frozen connector)
@@ -336,7 +341,7 @@ class SmolMemPolicy(PreTrainedPolicy):
         env_state = batch.get(OBS_ENV_STATE)
         if env_state is None:
             raise SmolMemError(f"this policy reads {OBS_ENV_STATE} (the sim's privileged state) and the batch has "
-                               "none: evaluate it on a twin with --env.environment_state=true (smolmem eval sets it)")
+                               "none: evaluate it on a twin with --env.environment_state=layout or live (smolmem eval sets it)")
         env_state = env_state if env_state.dim() == 3 else env_state[:, None]
         enc.env_state = (env_state[:, -1:] if last_only else env_state).flatten(0, 1).to(enc.cognitive.device)
 

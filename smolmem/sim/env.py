@@ -1,8 +1,8 @@
 """The twin as a Gymnasium env: LeRobot's joint names and units, `top`/`wrist` cameras, seeded resets.
 
 Observation: {"pixels": {camera: uint8 HxWx3}, "agent_pos": float32[6]} in LeRobot units (degrees,
-gripper 0-100), and with `environment_state=True` the task's privileged "environment_state" (float32[6], see
-`ENVIRONMENT_STATE_NAMES`: labels for perception, or an upper bound for a policy); action: float32[6] joint
+gripper 0-100), and with `environment_state="layout"` or `"live"` the task's privileged "environment_state"
+(float32[6], see `ENVIRONMENT_STATE_NAMES`: labels for perception, or an upper bound for a policy); action: float32[6] joint
 targets in the same units, as a real so10x_follower takes. `environment_state_noise=σ` (metres) offsets its
 object and goal (x, y) by a Gaussian draw per episode, as a perception error would (a constant bias, not jitter).
 """
@@ -20,7 +20,7 @@ from smolmem.sim.arms import MOTOR_NAMES, get_arm
 from smolmem.sim.randomization import AppearanceRandomizer, RandomizationConfig
 from smolmem.sim.scene import SIM_FPS, SUBSTEPS, compile_scene, new_scene_spec
 from smolmem.sim.tasks import TASKS, Task
-from smolmem.sim.tasks.base import ENVIRONMENT_STATE_NAMES
+from smolmem.sim.tasks.base import ENVIRONMENT_STATE_KINDS, ENVIRONMENT_STATE_NAMES
 
 CAMERAS = ("top", "wrist")
 IMAGE_SIZES = (64, 96, 128, 160, 192, 224, 256)
@@ -34,7 +34,7 @@ class TwinEnv(gym.Env):
     def __init__(self, task: str = "PickPlace", robot: str = "so101", image_size: int = 128,
                  cameras: tuple[str, ...] | list[str] = CAMERAS, domain_randomization: bool = True,
                  render_mode: str = "rgb_array", max_episode_steps: int | None = None,
-                 environment_state: bool = False, environment_state_noise: float = 0.0, **task_kwargs):
+                 environment_state: str | None = None, environment_state_noise: float = 0.0, **task_kwargs):
         if task not in TASKS:
             raise SmolMemError(f"unknown task '{task}': choose one of {', '.join(TASKS)}")
         if image_size not in IMAGE_SIZES:
@@ -48,12 +48,16 @@ class TwinEnv(gym.Env):
         self.image_size = image_size
         self.camera_names = tuple(cameras)
         self.render_mode = render_mode
+        if environment_state not in (None, *ENVIRONMENT_STATE_KINDS):
+            raise SmolMemError(f"environment_state must be one of {ENVIRONMENT_STATE_KINDS} (or None), "
+                               f"got {environment_state!r}")
         if environment_state_noise < 0 or (environment_state_noise and not environment_state):
             raise SmolMemError("environment_state_noise is a standard deviation in metres (>= 0) of the "
-                               "environment state: it needs environment_state=True")
+                               "environment state: it needs environment_state='layout' or 'live'")
         self.environment_state = environment_state
         self.environment_state_noise = environment_state_noise
         self._state_offset = np.zeros(len(ENVIRONMENT_STATE_NAMES), dtype=np.float32)
+        self._layout: np.ndarray | None = None
 
         spec = new_scene_spec(self.arm, image_size)
         self.task_spec.build(spec)
@@ -108,6 +112,7 @@ class TwinEnv(gym.Env):
             xy = np.random.default_rng(noise_seq).normal(0.0, self.environment_state_noise, 4)
             self._state_offset[[0, 1, 4, 5]] = xy
         mujoco.mj_forward(self.model, self.data)
+        self._layout = self.task_spec.environment_state(self.model, self.data)
         return self._observation(), self._info(False)
 
     def step(self, action):
@@ -169,7 +174,9 @@ class TwinEnv(gym.Env):
             "agent_pos": self.joint_positions(),
         }
         if self.environment_state:
-            obs["environment_state"] = self.task_spec.environment_state(self.model, self.data) + self._state_offset
+            state = (self._layout if self.environment_state == "layout"
+                     else self.task_spec.environment_state(self.model, self.data))
+            obs["environment_state"] = state + self._state_offset
         return obs
 
     def _info(self, success: bool) -> dict:

@@ -27,7 +27,7 @@ from smolmem.sim import env_id
 from smolmem.sim.arms import MOTOR_NAMES, get_arm
 from smolmem.sim.experts import run_expert_episode
 from smolmem.sim.scene import SIM_FPS
-from smolmem.sim.tasks.base import ENVIRONMENT_STATE_NAMES
+from smolmem.sim.tasks.base import ENVIRONMENT_STATE_NAMES, environment_state_kind, environment_state_names
 
 logger = logging.getLogger(__name__)
 
@@ -62,7 +62,7 @@ class RecordConfig:
     cue_cycle: bool = False
     # Also record the task's privileged state as observation.environment_state (position labels for
     # perception, or an upper-bound policy). Off by default: LeRobot's ACT and Diffusion read it as an input.
-    environment_state: bool = False
+    environment_state: str | None = None  # "layout" (held from the first frame) or "live"
 
     @property
     def turns(self) -> list[str]:
@@ -82,7 +82,7 @@ class RecordConfig:
         return list(dict.fromkeys(self.turns))
 
 
-def dataset_features(image_size: int, cameras: tuple[str, ...], environment_state: bool = False) -> dict:
+def dataset_features(image_size: int, cameras: tuple[str, ...], environment_state: str | None = None) -> dict:
     """LeRobot feature schema of a twin dataset (the same keys a real so10x_follower records, and optionally the
     sim's privileged observation.environment_state)."""
     features = {
@@ -91,7 +91,7 @@ def dataset_features(image_size: int, cameras: tuple[str, ...], environment_stat
     }
     if environment_state:
         features["observation.environment_state"] = {"dtype": "float32", "shape": (len(ENVIRONMENT_STATE_NAMES),),
-                                                     "names": ENVIRONMENT_STATE_NAMES}
+                                                     "names": environment_state_names(environment_state)}
     for cam in cameras:
         features[f"observation.images.{cam}"] = {
             "dtype": "video", "shape": (image_size, image_size, 3), "names": ["height", "width", "channels"],
@@ -251,10 +251,13 @@ def _read_record_state(root: Path) -> dict:
 
 def _check_compatible(meta, features: dict, root: Path) -> None:
     env_key = "observation.environment_state"
-    if (env_key in meta.features) != (env_key in features):
-        have = "records" if env_key in meta.features else "does not record"
-        raise SmolMemError(f"cannot resume {root}: it {have} {env_key}; resume with the same --environment-state "
-                           "setting as the first run, or record to a new --root")
+    def kind(feats: dict) -> str:
+        return (environment_state_kind(feats[env_key].get("names")) or "of unknown kind") if env_key in feats else "none"
+
+    if kind(meta.features) != kind(features):
+        raise SmolMemError(f"cannot resume {root}: it records {env_key} {kind(meta.features)}, this run "
+                           f"{kind(features)}; resume with the same --environment-state setting as the first run, "
+                           "or record to a new --root")
     for key, feat in features.items():
         have = meta.features.get(key)
         if have is None or tuple(have["shape"]) != tuple(feat["shape"]):
