@@ -2,8 +2,8 @@
 
 Observation: {"pixels": {camera: uint8 HxWx3}, "agent_pos": float32[6]} in LeRobot units (degrees,
 gripper 0-100), and with `environment_state="layout"` or `"live"` the task's privileged "environment_state"
-(float32[6], see `ENVIRONMENT_STATE_NAMES`: labels for perception, or an upper bound for a policy); action: float32[6] joint
-targets in the same units, as a real so10x_follower takes. `environment_state_noise=σ` (metres) offsets its
+(float32[6], see `ENVIRONMENT_STATE_NAMES`: labels for perception, or an upper bound for a policy); action:
+float32[6] joint targets in the same units, as a real so10x_follower takes. `environment_state_noise=σ` (metres) offsets its
 object and goal (x, y) by a Gaussian draw per episode, as a perception error would (a constant bias, not jitter).
 """
 
@@ -112,7 +112,8 @@ class TwinEnv(gym.Env):
             xy = np.random.default_rng(noise_seq).normal(0.0, self.environment_state_noise, 4)
             self._state_offset[[0, 1, 4, 5]] = xy
         mujoco.mj_forward(self.model, self.data)
-        self._layout = self.task_spec.environment_state(self.model, self.data)
+        if self.environment_state == "layout":
+            self._layout = self.task_spec.environment_state(self.model, self.data)
         return self._observation(), self._info(False)
 
     def step(self, action):
