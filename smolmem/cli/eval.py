@@ -34,6 +34,10 @@ def add_parser(sub) -> None:
     p.add_argument("--state-noise-cm", type=float, default=0.0,
                    help="for a checkpoint that reads the sim's privileged environment state: offset its object and "
                         "goal position by a Gaussian of this many cm per episode, as a perception error would")
+    p.add_argument("--perception", default=None,
+                   help="for a checkpoint trained on the layout (--environment-state layout): a `smolmem perception "
+                        "train` model folder; the policy then reads what it sees in the first frame, not the sim's "
+                        "state, so it runs on pixels alone")
     p.add_argument("--bf16", action="store_true", help="SmolMem: bf16 inference (--policy.inference_dtype=bfloat16)")
     p.set_defaults(func=cmd_eval)
 
@@ -65,7 +69,7 @@ def cmd_eval(args) -> int:
                     device=args.device, image_size=args.image_size,
                     cameras=args.cameras.split(",") if args.cameras else None,
                     rename_map=rename, policy_overrides={"inference_dtype": "bfloat16"} if args.bf16 else {},
-                    environment_state_noise=args.state_noise_cm / 100)
+                    environment_state_noise=args.state_noise_cm / 100, layout_perception=args.perception)
     bar = tqdm(total=args.episodes, desc=f"eval {spec.task}", unit="ep")
     wins = 0
 

@@ -7,7 +7,7 @@ import logging
 import os
 import sys
 
-from smolmem.cli import demo, info, results, sim, train
+from smolmem.cli import demo, info, perception, results, sim, train
 from smolmem.cli import eval as eval_cli
 from smolmem.errors import SmolMemError
 
@@ -24,6 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_parser(sub)
     eval_cli.add_parser(sub)
     results.add_parser(sub)
+    perception.add_parser(sub)
     info.add_parser(sub)
     return parser
 

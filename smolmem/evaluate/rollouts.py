@@ -47,6 +47,7 @@ class EvalSpec:
     rename_map: dict[str, str] = field(default_factory=dict)
     environment_state: str | None = None  # "layout", "live" or "off"; None: what the checkpoint reads (or off)
     environment_state_noise: float = 0.0  # metres: a per-episode error of that state (how precise must perception be)
+    layout_perception: str | None = None  # a perception model folder whose first-frame prediction is the layout
     policy_overrides: dict = field(default_factory=dict)  # e.g. {"inference_dtype": "bfloat16"}
 
     def seeds(self) -> list[int]:
@@ -59,7 +60,8 @@ def env_config(spec: EvalSpec):
 
     return SmolMemEnvConfig(task=spec.task, image_size=spec.image_size or 128, cameras=list(spec.cameras or CAMERAS),
                             environment_state=spec.environment_state if spec.environment_state != "off" else None,
-                            environment_state_noise=spec.environment_state_noise)
+                            environment_state_noise=spec.environment_state_noise,
+                            layout_perception=str(spec.layout_perception) if spec.layout_perception else None)
 
 
 def resolve_inputs(spec: EvalSpec, policy_cfg) -> EvalSpec:
@@ -269,6 +271,14 @@ def evaluate(spec: EvalSpec, progress: Callable[[dict], None] | None = None) -> 
     if spec.environment_state_noise and not spec.environment_state:
         raise SmolMemError("a state noise applies to a checkpoint that reads the sim's observation.environment_state "
                            "(--policy.use_environment_state=true); this one does not")
+    if spec.layout_perception and spec.environment_state != "layout":
+        raise SmolMemError("--perception predicts the first frame's layout, for a checkpoint trained on "
+                           "`--environment-state layout` data; this one reads "
+                           f"{spec.environment_state or 'no environment state'}")
+    if spec.layout_perception:
+        from smolmem.perception import LayoutPerception
+
+        LayoutPerception.load(spec.layout_perception)  # a clear error before any worker starts
     check_features(policy_cfg, env_config(spec), spec.rename_map)
     seeds = spec.seeds()
     workers = max(1, min(spec.workers, len(seeds)))

@@ -27,6 +27,8 @@ class SmolMemEnvConfig(EnvConfig):
     # "layout" (at the first frame) or "live", for a checkpoint trained on it (`--policy.use_environment_state=true`).
     environment_state: str | None = None
     environment_state_noise: float = 0.0  # metres: a per-episode offset of its object and goal (x, y)
+    # a `smolmem perception train` model folder: the "layout" is what it sees in the first frame, not the sim's
+    layout_perception: str | None = None
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
 
@@ -59,7 +61,8 @@ class SmolMemEnvConfig(EnvConfig):
     def gym_kwargs(self) -> dict:
         kwargs = {"image_size": self.image_size, "cameras": tuple(self.cameras),
                   "domain_randomization": self.domain_randomization, "environment_state": self.environment_state,
-                  "environment_state_noise": self.environment_state_noise}
+                  "environment_state_noise": self.environment_state_noise,
+                  "layout_perception": self.layout_perception}
         if self.episode_length:
             kwargs["max_episode_steps"] = self.episode_length
         return kwargs

@@ -1,0 +1,208 @@
+"""The layout network (a CNN per camera, conditioned on the instruction, read out by spatial soft-argmax) and
+its safetensors save/load."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import shutil
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from smolmem.errors import SmolMemError
+from smolmem.sim.tasks.base import ENVIRONMENT_STATE_NAMES
+
+PAD, UNK = "<pad>", "<unk>"
+# what the network regresses: the yaw as (sin 4·yaw, cos 4·yaw), because a cube looks the same every 90°
+TARGET_NAMES = ["object.x", "object.y", "object.z", "object.sin4yaw", "object.cos4yaw", "goal.x", "goal.y"]
+
+
+def words(instruction: str) -> list[str]:
+    return re.findall(r"[a-z]+", instruction.lower())
+
+
+@dataclass
+class LayoutPerceptionConfig:
+    """Everything needed to rebuild a trained network: its inputs, sizes, vocabulary and label statistics."""
+
+    cameras: list[str] = field(default_factory=lambda: ["top"])
+    image_size: int = 128
+    channels: int = 32
+    keypoints: int = 16
+    word_dim: int = 32
+    text_dim: int = 64
+    max_words: int = 16
+    vocab: list[str] = field(default_factory=lambda: [PAD, UNK])
+    target_mean: list[float] = field(default_factory=lambda: [0.0] * len(TARGET_NAMES))
+    target_std: list[float] = field(default_factory=lambda: [1.0] * len(TARGET_NAMES))
+    task: str = ""  # the twin task id it was trained on (informative)
+
+    def token_ids(self, instruction: str) -> list[int]:
+        index = {w: i for i, w in enumerate(self.vocab)}
+        ids = [index.get(w, 1) for w in words(instruction)][: self.max_words]
+        return ids or [1]
+
+
+def encode_targets(state: np.ndarray) -> np.ndarray:
+    """environment_state rows (N, 6) -> regression targets (N, 7)."""
+    yaw = state[:, 3] * 4
+    return np.stack([state[:, 0], state[:, 1], state[:, 2], np.sin(yaw), np.cos(yaw), state[:, 4], state[:, 5]],
+                    axis=1).astype(np.float32)
+
+
+def decode_targets(targets: np.ndarray) -> np.ndarray:
+    """Regression outputs (N, 7) -> environment_state rows (N, 6)."""
+    yaw = np.arctan2(targets[:, 3], targets[:, 4]) / 4
+    return np.stack([targets[:, 0], targets[:, 1], targets[:, 2], yaw, targets[:, 5], targets[:, 6]],
+                    axis=1).astype(np.float32)
+
+
+def spatial_soft_argmax(maps: Tensor) -> Tensor:
+    """(B, K, H, W) score maps -> (B, K, 2) expected (x, y) in [-1, 1]."""
+    b, k, h, w = maps.shape
+    prob = maps.flatten(2).softmax(-1).view(b, k, h, w)
+    xs = torch.linspace(-1, 1, w, device=maps.device, dtype=maps.dtype)
+    ys = torch.linspace(-1, 1, h, device=maps.device, dtype=maps.dtype)
+    return torch.stack([(prob.sum(2) * xs).sum(-1), (prob.sum(3) * ys).sum(-1)], dim=-1)
+
+
+class CameraStem(nn.Module):
+    """128 px -> 32×32 features, modulated by the instruction (FiLM), -> K keypoints.
+
+    Each keypoint's score map is a fixed 1×1 filter plus one whose weights the instruction writes, so "the red
+    cube" can select red pixels directly: a fixed filter cannot tell the named cube from the distractor.
+    """
+
+    def __init__(self, channels: int, keypoints: int, text_dim: int):
+        super().__init__()
+        c = channels
+        self.keypoints = keypoints
+        self.early = nn.Sequential(
+            nn.Conv2d(3, c // 2, 5, stride=2, padding=2), nn.GroupNorm(4, c // 2), nn.ReLU(),
+            nn.Conv2d(c // 2, c, 3, stride=2, padding=1), nn.GroupNorm(4, c), nn.ReLU(),
+            nn.Conv2d(c, c, 3, padding=1), nn.GroupNorm(4, c), nn.ReLU())
+        self.film = nn.Linear(text_dim, 2 * c)
+        self.late = nn.Sequential(nn.Conv2d(c, c, 3, padding=1), nn.ReLU())
+        self.fixed = nn.Conv2d(c, keypoints, 1)
+        self.query = nn.Linear(text_dim, keypoints * c)
+        nn.init.zeros_(self.film.weight)
+        nn.init.zeros_(self.film.bias)
+
+    def forward(self, image: Tensor, text: Tensor) -> Tensor:
+        x = self.early(image)
+        gamma, beta = self.film(text)[:, :, None, None].chunk(2, dim=1)
+        x = self.late(x * (1 + gamma) + beta)
+        query = self.query(text).view(len(text), self.keypoints, -1)
+        return spatial_soft_argmax(self.fixed(x) + torch.einsum("bchw,bkc->bkhw", x, query))
+
+
+class LayoutPerception(nn.Module):
+    """Images (uint8 NHWC per camera) + instruction -> the twin's layout environment_state."""
+
+    def __init__(self, config: LayoutPerceptionConfig):
+        super().__init__()
+        self.config = config
+        c = config
+        self.embed = nn.Embedding(len(c.vocab), c.word_dim, padding_idx=0)
+        self.text = nn.GRU(c.word_dim, c.text_dim // 2, batch_first=True, bidirectional=True)
+        self.stems = nn.ModuleDict({cam: CameraStem(c.channels, c.keypoints, c.text_dim) for cam in c.cameras})
+        self.head = nn.Sequential(nn.Linear(len(c.cameras) * c.keypoints * 2 + c.text_dim, 256), nn.ReLU(),
+                                  nn.Linear(256, 256), nn.ReLU(), nn.Linear(256, len(TARGET_NAMES)))
+        self.register_buffer("mean", torch.tensor(c.target_mean, dtype=torch.float32), persistent=False)
+        self.register_buffer("std", torch.tensor(c.target_std, dtype=torch.float32), persistent=False)
+
+    def encode_text(self, token_ids: Tensor, lengths: Tensor) -> Tensor:
+        packed = nn.utils.rnn.pack_padded_sequence(self.embed(token_ids), lengths.cpu(), batch_first=True,
+                                                   enforce_sorted=False)
+        _, h = self.text(packed)  # (2, B, text_dim / 2): the last state of each direction
+        return torch.cat([h[0], h[1]], dim=-1)
+
+    def forward(self, images: dict[str, Tensor], token_ids: Tensor, lengths: Tensor) -> Tensor:
+        """Normalised targets (B, 7) from float images (B, 3, H, W) in [0, 1]."""
+        text = self.encode_text(token_ids, lengths)
+        points = [self.stems[cam](images[cam] * 2 - 1, text).flatten(1) for cam in self.config.cameras]
+        return self.head(torch.cat([*points, text], dim=-1))
+
+    def batch_tokens(self, instructions: list[str]) -> tuple[Tensor, Tensor]:
+        ids = [self.config.token_ids(s) for s in instructions]
+        out = torch.zeros(len(ids), max(map(len, ids)), dtype=torch.long)
+        for i, row in enumerate(ids):
+            out[i, : len(row)] = torch.tensor(row)
+        return out, torch.tensor([len(r) for r in ids])
+
+    @torch.no_grad()
+    def predict(self, images: dict[str, np.ndarray], instruction: str) -> np.ndarray:
+        """One frame's cameras (H, W, 3 uint8 each) and instruction -> float32[6] in ENVIRONMENT_STATE_NAMES order."""
+        missing = [c for c in self.config.cameras if c not in images]
+        if missing:
+            raise SmolMemError(f"the layout perception reads camera(s) {missing}; the frame has {sorted(images)}")
+        self.eval()
+        tensors = {}
+        for cam in self.config.cameras:
+            img = np.asarray(images[cam])
+            if img.shape != (self.config.image_size, self.config.image_size, 3):
+                raise SmolMemError(f"the layout perception was trained on {self.config.image_size}-pixel "
+                                   f"images; camera {cam!r} gives {img.shape}: render the twin at that size")
+            tensors[cam] = torch.from_numpy(img).permute(2, 0, 1)[None].float() / 255
+        ids, lengths = self.batch_tokens([instruction])
+        out = self(tensors, ids, lengths) * self.std + self.mean
+        return decode_targets(out.numpy())[0]
+
+    def save(self, folder: str | Path) -> Path:
+        """Write config.json + model.safetensors to a temporary folder, then move it into place."""
+        from safetensors.torch import save_file
+
+        folder = Path(folder)
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
+        try:
+            (tmp / "config.json").write_text(json.dumps({"type": "smolmem_layout_perception",
+                                                         "state_names": ENVIRONMENT_STATE_NAMES,
+                                                         **asdict(self.config)}, indent=2))
+            save_file({k: v.contiguous() for k, v in self.state_dict().items()}, str(tmp / "model.safetensors"))
+            if folder.exists():
+                old = folder.with_name(f".{folder.name}.old")
+                shutil.rmtree(old, ignore_errors=True)
+                folder.rename(old)
+                tmp.rename(folder)
+                shutil.rmtree(old)
+            else:
+                tmp.rename(folder)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        return folder
+
+    @classmethod
+    def load(cls, folder: str | Path) -> LayoutPerception:
+        from safetensors.torch import load_file
+
+        folder = Path(folder)
+        cfg_path, weights = folder / "config.json", folder / "model.safetensors"
+        if not cfg_path.is_file() or not weights.is_file():
+            raise SmolMemError(f"{folder} is not a layout perception (it needs config.json and model.safetensors, "
+                               "as `smolmem perception train` writes them)")
+        raw = json.loads(cfg_path.read_text())
+        if raw.pop("type", None) != "smolmem_layout_perception":
+            raise SmolMemError(f"{cfg_path} is not a smolmem layout perception config")
+        raw.pop("state_names", None)
+        model = cls(LayoutPerceptionConfig(**raw))
+        model.load_state_dict(load_file(str(weights)))
+        return model.eval()
+
+
+def position_error_cm(pred: np.ndarray, true: np.ndarray) -> dict[str, float]:
+    """RMS errors of predicted against true environment_state rows: positions in cm, yaw in degrees (mod 90°)."""
+    err = pred - true
+    yaw = (err[:, 3] + math.pi / 4) % (math.pi / 2) - math.pi / 4
+    rms = lambda e: float(np.sqrt(np.mean(np.square(e))))  # noqa: E731
+    return {"object_x_cm": 100 * rms(err[:, 0]), "object_y_cm": 100 * rms(err[:, 1]),
+            "object_xy_cm": 100 * rms(np.linalg.norm(err[:, :2], axis=1)),
+            "object_yaw_deg": math.degrees(rms(yaw)),
+            "goal_x_cm": 100 * rms(err[:, 4]), "goal_y_cm": 100 * rms(err[:, 5]),
+            "goal_xy_cm": 100 * rms(np.linalg.norm(err[:, 4:6], axis=1))}

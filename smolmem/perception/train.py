@@ -1,0 +1,139 @@
+"""Trains a layout perception on twin renders and measures it on held-out layouts (RMS error in cm)."""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from smolmem.errors import SmolMemError
+from smolmem.perception.data import LayoutFrames, render_layouts
+from smolmem.perception.model import (
+    PAD,
+    UNK,
+    LayoutPerception,
+    LayoutPerceptionConfig,
+    encode_targets,
+    position_error_cm,
+    words,
+)
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class PerceptionTrainSpec:
+    """What `smolmem perception train` renders, trains and writes."""
+
+    output_dir: Path
+    task: str = "PickPlace"
+    robot: str = "so101"
+    layouts: int = 4000
+    val_layouts: int = 200
+    # seeds far from the datasets' (0, 1, …) and the evaluations' (100000, …), so neither is trained on
+    start_seed: int = 1_000_000
+    val_seed: int = 2_000_000
+    steps: int = 3000
+    batch_size: int = 64
+    lr: float = 1e-3
+    cameras: list[str] = field(default_factory=lambda: ["top"])
+    image_size: int = 128
+    seed: int = 0
+    eval_every: int = 500
+
+
+def _tensors(frames: LayoutFrames, index: np.ndarray, cameras: list[str]) -> dict[str, torch.Tensor]:
+    return {c: torch.from_numpy(frames.images[c][index]).permute(0, 3, 1, 2).float() / 255 for c in cameras}
+
+
+@torch.no_grad()
+def predict_frames(model: LayoutPerception, frames: LayoutFrames, batch: int = 128) -> np.ndarray:
+    """Predicted environment_state rows (N, 6) for a set of frames."""
+    from smolmem.perception.model import decode_targets
+
+    model.eval()
+    out = []
+    for start in range(0, len(frames), batch):
+        index = np.arange(start, min(start + batch, len(frames)))
+        ids, lengths = model.batch_tokens([frames.instructions[i] for i in index])
+        pred = model(_tensors(frames, index, model.config.cameras), ids, lengths) * model.std + model.mean
+        out.append(decode_targets(pred.numpy()))
+    return np.concatenate(out)
+
+
+def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
+    """Render, train, measure, save; returns the report that is also written as perception_report.json."""
+    if spec.layouts < spec.batch_size:
+        raise SmolMemError(f"--layouts ({spec.layouts}) must be at least the batch size ({spec.batch_size})")
+    out = Path(spec.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(spec.seed)
+    rng = np.random.default_rng(spec.seed)
+    start = time.perf_counter()
+    train = render_layouts(spec.task, spec.robot, list(range(spec.start_seed, spec.start_seed + spec.layouts)),
+                           spec.cameras, spec.image_size, desc="render training layouts")
+    val = render_layouts(spec.task, spec.robot, list(range(spec.val_seed, spec.val_seed + spec.val_layouts)),
+                         spec.cameras, spec.image_size, desc="render held-out layouts")
+    render_s = time.perf_counter() - start
+
+    targets = encode_targets(train.states)
+    vocab = [PAD, UNK, *sorted({w for s in train.instructions for w in words(s)})]
+    config = LayoutPerceptionConfig(cameras=list(spec.cameras), image_size=spec.image_size, vocab=vocab,
+                                    target_mean=targets.mean(0).tolist(),
+                                    target_std=np.maximum(targets.std(0), 1e-3).tolist(),
+                                    task=f"{spec.robot.upper()}{spec.task}-v0")
+    model = LayoutPerception(config)
+    norm_targets = torch.from_numpy((targets - targets.mean(0)) / np.array(config.target_std, dtype=np.float32))
+    ids, lengths = model.batch_tokens(train.instructions)
+    optim = torch.optim.AdamW(model.parameters(), lr=spec.lr, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.OneCycleLR(optim, max_lr=spec.lr, total_steps=spec.steps, pct_start=0.05)
+    curve: list[dict] = []
+    t0 = time.perf_counter()
+    bar = tqdm(range(1, spec.steps + 1), desc="train layout perception", unit="step")
+    for step in bar:
+        model.train()
+        index = rng.choice(len(train), size=spec.batch_size, replace=False)
+        batch_ids = ids[index][:, : int(lengths[index].max())]
+        pred = model(_tensors(train, index, spec.cameras), batch_ids, lengths[index])
+        loss = torch.nn.functional.smooth_l1_loss(pred, norm_targets[index], beta=0.1)
+        optim.zero_grad(set_to_none=True)
+        loss.backward()
+        optim.step()
+        sched.step()
+        if step % 50 == 0:
+            bar.set_postfix(loss=f"{loss.item():.4f}")
+        if step % spec.eval_every == 0 or step == spec.steps:
+            err = position_error_cm(predict_frames(model, val), val.states)
+            curve.append({"step": step, "loss": float(loss.item()), **err})
+            logger.info("step %d: held-out object %.2f cm, goal %.2f cm", step, err["object_xy_cm"],
+                        err["goal_xy_cm"])
+    train_s = time.perf_counter() - t0
+    model.save(out / "model")
+
+    mean_state = np.repeat(train.states.mean(0, keepdims=True), len(val), axis=0)
+    report = {
+        "spec": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(spec).items()},
+        "held_out": position_error_cm(predict_frames(model, val), val.states),
+        "training_fit": position_error_cm(predict_frames(model, _head(train, 500)), _head(train, 500).states),
+        "predicting_the_mean": position_error_cm(mean_state, val.states),
+        "curve": curve,
+        "render_s": render_s, "train_s": train_s, "step_s": train_s / spec.steps,
+        "parameters": sum(p.numel() for p in model.parameters()),
+        "model": str(out / "model"),
+    }
+    tmp = out / "perception_report.json.tmp"
+    tmp.write_text(json.dumps(report, indent=2))
+    tmp.replace(out / "perception_report.json")
+    return report
+
+
+def _head(frames: LayoutFrames, n: int) -> LayoutFrames:
+    n = min(n, len(frames))
+    return LayoutFrames(images={c: v[:n] for c, v in frames.images.items()}, instructions=frames.instructions[:n],
+                        states=frames.states[:n], seeds=frames.seeds[:n])

@@ -1,0 +1,123 @@
+"""The layout perception: it learns where things are from twin renders, saves and loads without pickle, and
+replaces the sim's layout in the twin (and in `smolmem eval`) when asked to."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from smolmem.errors import SmolMemError
+from smolmem.perception import LayoutPerception, LayoutPerceptionConfig
+from smolmem.perception.data import render_layouts
+from smolmem.perception.model import PAD, UNK, decode_targets, encode_targets, position_error_cm, words
+from smolmem.perception.train import PerceptionTrainSpec, train_layout_perception
+from smolmem.sim.env import TwinEnv
+
+BIN = Path(sys.executable).parent
+TRAIN_STEPS = 300
+
+
+def small_perception(image_size: int = 64, cameras=("top",)) -> LayoutPerception:
+    frames = render_layouts("PickPlace", "so101", list(range(10)), list(cameras), image_size, progress=False)
+    vocab = [PAD, UNK, *sorted({w for s in frames.instructions for w in words(s)})]
+    torch.manual_seed(0)
+    model = LayoutPerception(LayoutPerceptionConfig(cameras=list(cameras), image_size=image_size, channels=8,
+                                                    keypoints=4, vocab=vocab,
+                                                    target_mean=encode_targets(frames.states).mean(0).tolist()))
+    for p in model.stems.parameters():  # FiLM starts at zero; make the instruction matter from the start
+        torch.nn.init.normal_(p, std=0.3)
+    return model
+
+
+def test_targets_round_trip_and_yaw_errors_wrap_at_the_cubes_symmetry():
+    state = np.array([[0.2, -0.1, 0.0125, 0.7, 0.15, 0.05], [0.1, 0.1, 0.0125, -0.7, 0.2, -0.1]], np.float32)
+    np.testing.assert_allclose(decode_targets(encode_targets(state)), state, atol=1e-6)
+    turned = state.copy()
+    turned[:, 3] -= np.pi / 2  # a quarter turn looks the same
+    assert position_error_cm(turned, state)["object_yaw_deg"] < 1e-3
+    moved = state.copy()
+    moved[:, 0] += 0.01
+    err = position_error_cm(moved, state)
+    assert err["object_x_cm"] == pytest.approx(1.0, abs=1e-4) and err["goal_xy_cm"] == 0
+
+
+def test_save_load_predicts_the_same_and_leaves_no_partial_folder(tmp_path):
+    model = small_perception()
+    frames = render_layouts("PickPlace", "so101", [3, 4], ["top"], 64, progress=False)
+    before = [model.predict({"top": frames.images["top"][i]}, frames.instructions[i]) for i in range(2)]
+    assert not np.allclose(before[0], before[1])  # it reads the image
+    model.save(tmp_path / "model")
+    model.save(tmp_path / "model")  # replacing a saved model
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model"]
+    assert sorted(p.name for p in (tmp_path / "model").iterdir()) == ["config.json", "model.safetensors"]
+    loaded = LayoutPerception.load(tmp_path / "model")
+    for i in range(2):
+        np.testing.assert_allclose(loaded.predict({"top": frames.images["top"][i]}, frames.instructions[i]),
+                                   before[i], atol=1e-6)
+    swapped = frames.instructions[0].replace("cube", "X").replace("block", "X")
+    assert not np.allclose(loaded.predict({"top": frames.images["top"][0]}, swapped), before[0])  # and the words
+    with pytest.raises(SmolMemError, match="trained on 64-pixel"):
+        loaded.predict({"top": np.zeros((128, 128, 3), np.uint8)}, frames.instructions[0])
+    with pytest.raises(SmolMemError, match="reads camera"):
+        loaded.predict({"wrist": frames.images["top"][0]}, frames.instructions[0])
+    with pytest.raises(SmolMemError, match="is not a layout perception"):
+        LayoutPerception.load(tmp_path)
+
+
+def test_the_twin_reads_the_layout_from_the_perception_not_the_simulator(tmp_path):
+    model = small_perception()
+    model.save(tmp_path / "model")
+    truth = TwinEnv(task="PickPlace", image_size=64, environment_state="layout")
+    seen = TwinEnv(task="PickPlace", image_size=64, environment_state="layout", layout_perception=str(tmp_path / "model"))
+    obs_truth, _ = truth.reset(seed=7)
+    obs_seen, _ = seen.reset(seed=7)
+    np.testing.assert_array_equal(obs_truth["pixels"]["top"], obs_seen["pixels"]["top"])  # the same episode
+    expected = model.predict({"top": obs_seen["pixels"]["top"]}, seen.instruction)
+    np.testing.assert_allclose(obs_seen["environment_state"], expected, atol=1e-6)
+    assert not np.allclose(obs_seen["environment_state"], obs_truth["environment_state"])
+    for _ in range(3):
+        held = seen.step(seen.joint_positions())[0]["environment_state"]
+    np.testing.assert_array_equal(held, obs_seen["environment_state"])  # held, like the sim's layout
+    with pytest.raises(SmolMemError, match="needs environment_state='layout'"):
+        TwinEnv(task="PickPlace", image_size=64, environment_state="live", layout_perception=str(tmp_path / "model"))
+    with pytest.raises(SmolMemError, match="at 64 px; this twin renders"):
+        TwinEnv(task="PickPlace", image_size=128, environment_state="layout",
+                layout_perception=str(tmp_path / "model"))
+
+
+def test_eval_refuses_a_perception_for_a_checkpoint_that_does_not_read_the_layout(tmp_path):
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_environment_state import env_state_config
+
+    from smolmem.evaluate.rollouts import EvalSpec, evaluate
+    from smolmem.policy.modeling_smolmem import SmolMemPolicy
+
+    small_perception().save(tmp_path / "model")
+    SmolMemPolicy(env_state_config()).save_pretrained(tmp_path / "plain")
+    with pytest.raises(SmolMemError, match="--perception predicts the first frame's layout"):
+        evaluate(EvalSpec(policy_path=str(tmp_path / "plain"), task="SO101PickPlace-v0",
+                          layout_perception=str(tmp_path / "model")))
+
+
+def test_training_finds_the_goal_on_held_out_layouts(tmp_path):
+    """A few hundred steps on 64-pixel renders already place the bowl or target far better than the mean."""
+    torch.manual_seed(0)
+    report = train_layout_perception(PerceptionTrainSpec(output_dir=tmp_path, layouts=400, val_layouts=100,
+                                                         steps=TRAIN_STEPS, batch_size=32, lr=3e-3, image_size=64,
+                                                         eval_every=TRAIN_STEPS))
+    held, mean = report["held_out"], report["predicting_the_mean"]
+    assert held["goal_xy_cm"] < 0.6 * mean["goal_xy_cm"], (held, mean)
+    saved = json.loads((tmp_path / "perception_report.json").read_text())
+    assert saved["held_out"] == held and Path(saved["model"]).is_dir()
+    LayoutPerception.load(saved["model"])
+
+
+
+def test_cli_reports_bad_arguments_in_one_line(tmp_path):
+    proc = subprocess.run([str(BIN / "smolmem"), "perception", "train", "--task", "Stack", "--output", str(tmp_path)],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2 and "unknown task 'Stack'" in proc.stderr and "Traceback" not in proc.stderr
