@@ -2,6 +2,7 @@
 replaces the sim's layout in the twin (and in `smolmem eval`) when asked to."""
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -108,7 +109,7 @@ def test_training_finds_the_goal_on_held_out_layouts(tmp_path):
     torch.manual_seed(0)
     report = train_layout_perception(PerceptionTrainSpec(output_dir=tmp_path, layouts=400, val_layouts=100,
                                                          steps=TRAIN_STEPS, batch_size=32, lr=3e-3, image_size=64,
-                                                         eval_every=TRAIN_STEPS))
+                                                         cameras=["top"], eval_every=TRAIN_STEPS))
     held, mean = report["held_out"], report["predicting_the_mean"]
     assert held["goal_xy_cm"] < 0.6 * mean["goal_xy_cm"], (held, mean)
     saved = json.loads((tmp_path / "perception_report.json").read_text())
@@ -121,3 +122,24 @@ def test_cli_reports_bad_arguments_in_one_line(tmp_path):
     proc = subprocess.run([str(BIN / "smolmem"), "perception", "train", "--task", "Stack", "--output", str(tmp_path)],
                           capture_output=True, text=True)
     assert proc.returncode == 2 and "unknown task 'Stack'" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_labels_project_onto_the_named_cube_and_the_heatmap_loss_rewards_finding_it():
+    from smolmem.perception.train import heatmap_loss
+    from smolmem.sim.tasks.base import COLORS
+
+    frames = render_layouts("PickPlace", "so101", list(range(6)), ["top"], 128, progress=False)
+    chroma = {name: np.array(rgb) / sum(rgb) for name, rgb in COLORS.items()}
+    for i in range(6):
+        u, v = frames.image_points["top"][i, 0]
+        pixel = frames.images["top"][i][int((v + 1) / 2 * 128), int((u + 1) / 2 * 128)].astype(float)
+        seen = min(chroma, key=lambda n: np.abs(chroma[n] - pixel / pixel.sum()).sum())
+        named = re.search(r"(\w+) (?:cube|block)", frames.instructions[i]).group(1)
+        assert seen == named, (i, frames.instructions[i], pixel)
+    points = torch.tensor([[[0.5, -0.5], [-0.5, 0.5]]])
+    right = torch.zeros(1, 2, 32, 32)
+    right[0, 0, 7, 23], right[0, 1, 23, 7] = 10.0, 10.0  # the cells at (x, y) = (0.5, -0.5) and (-0.5, 0.5)
+    wrong = right.flip(-1)
+    assert heatmap_loss({"top": right}, {"top": points}, 0.1) < heatmap_loss({"top": wrong}, {"top": points}, 0.1)
+    hidden = torch.full_like(points, float("nan"))
+    assert heatmap_loss({"top": wrong}, {"top": hidden}, 0.1) == 0

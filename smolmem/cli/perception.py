@@ -24,7 +24,7 @@ def add_parser(sub) -> None:
     tr.add_argument("--steps", type=int, default=3000, help="training steps (default 3000)")
     tr.add_argument("--batch-size", type=int, default=64, help="default 64")
     tr.add_argument("--lr", type=float, default=1e-3, help="peak learning rate (default 1e-3)")
-    tr.add_argument("--cameras", default="top", help="comma-separated twin cameras (default top)")
+    tr.add_argument("--cameras", default="top,wrist", help="comma-separated twin cameras (default top,wrist)")
     tr.add_argument("--image-size", type=int, default=128, help="twin camera resolution (default 128)")
     tr.add_argument("--output", type=Path, required=True, help="output folder")
     tr.set_defaults(func=cmd_train)
@@ -42,7 +42,7 @@ def cmd_train(args) -> int:
     spec = PerceptionTrainSpec(output_dir=args.output, task=args.task, robot=args.robot.lower(),
                                layouts=args.layouts, val_layouts=args.val_layouts, steps=args.steps,
                                batch_size=args.batch_size, lr=args.lr, cameras=args.cameras.split(","),
-                               image_size=args.image_size, eval_every=max(1, min(500, args.steps)))
+                               image_size=args.image_size, eval_every=max(1, min(250, args.steps)))
     report = train_layout_perception(spec)
     print(f"{'held-out RMS':<22}{'object x / y (cm)':>20}{'yaw (deg)':>11}{'goal x / y (cm)':>18}")
     for name in ("held_out", "training_fit", "predicting_the_mean"):

@@ -31,7 +31,7 @@ def words(instruction: str) -> list[str]:
 class LayoutPerceptionConfig:
     """Everything needed to rebuild a trained network: its inputs, sizes, vocabulary and label statistics."""
 
-    cameras: list[str] = field(default_factory=lambda: ["top"])
+    cameras: list[str] = field(default_factory=lambda: ["top", "wrist"])
     image_size: int = 128
     channels: int = 32
     keypoints: int = 16
@@ -63,13 +63,20 @@ def decode_targets(targets: np.ndarray) -> np.ndarray:
                     axis=1).astype(np.float32)
 
 
-def spatial_soft_argmax(maps: Tensor) -> Tensor:
-    """(B, K, H, W) score maps -> (B, K, 2) expected (x, y) in [-1, 1]."""
-    b, k, h, w = maps.shape
-    prob = maps.flatten(2).softmax(-1).view(b, k, h, w)
-    xs = torch.linspace(-1, 1, w, device=maps.device, dtype=maps.dtype)
-    ys = torch.linspace(-1, 1, h, device=maps.device, dtype=maps.dtype)
-    return torch.stack([(prob.sum(2) * xs).sum(-1), (prob.sum(3) * ys).sum(-1)], dim=-1)
+def grid_coordinates(size: int, device=None, dtype=None) -> Tensor:
+    """The [-1, 1] image coordinate of each of `size` feature cells (their centres)."""
+    return (torch.arange(size, device=device, dtype=dtype) * 2 + 1) / size - 1
+
+
+def spatial_soft_argmax(logits: Tensor, features: Tensor) -> tuple[Tensor, Tensor]:
+    """(B, K, H, W) score maps over (B, C, H, W) features -> expected (x, y) in [-1, 1] (B, K, 2) and the
+    expected feature there (B, K, C)."""
+    b, k, h, w = logits.shape
+    prob = logits.flatten(2).softmax(-1)
+    grid = prob.view(b, k, h, w)
+    xy = torch.stack([(grid.sum(2) * grid_coordinates(w, logits.device, logits.dtype)).sum(-1),
+                      (grid.sum(3) * grid_coordinates(h, logits.device, logits.dtype)).sum(-1)], dim=-1)
+    return xy, torch.einsum("bkn,bcn->bkc", prob, features.flatten(2))
 
 
 class CameraStem(nn.Module):
@@ -94,12 +101,15 @@ class CameraStem(nn.Module):
         nn.init.zeros_(self.film.weight)
         nn.init.zeros_(self.film.bias)
 
-    def forward(self, image: Tensor, text: Tensor) -> Tensor:
+    def forward(self, image: Tensor, text: Tensor) -> tuple[Tensor, Tensor]:
+        """Keypoints (B, K, 2 + C): each one's (x, y) and the feature there; and the score maps (B, K, H, W)."""
         x = self.early(image)
         gamma, beta = self.film(text)[:, :, None, None].chunk(2, dim=1)
         x = self.late(x * (1 + gamma) + beta)
         query = self.query(text).view(len(text), self.keypoints, -1)
-        return spatial_soft_argmax(self.fixed(x) + torch.einsum("bchw,bkc->bkhw", x, query))
+        logits = self.fixed(x) + torch.einsum("bchw,bkc->bkhw", x, query)
+        xy, feat = spatial_soft_argmax(logits, x)
+        return torch.cat([xy, feat], dim=-1), logits
 
 
 class LayoutPerception(nn.Module):
@@ -112,7 +122,7 @@ class LayoutPerception(nn.Module):
         self.embed = nn.Embedding(len(c.vocab), c.word_dim, padding_idx=0)
         self.text = nn.GRU(c.word_dim, c.text_dim // 2, batch_first=True, bidirectional=True)
         self.stems = nn.ModuleDict({cam: CameraStem(c.channels, c.keypoints, c.text_dim) for cam in c.cameras})
-        self.head = nn.Sequential(nn.Linear(len(c.cameras) * c.keypoints * 2 + c.text_dim, 256), nn.ReLU(),
+        self.head = nn.Sequential(nn.Linear(len(c.cameras) * c.keypoints * (2 + c.channels) + c.text_dim, 256), nn.ReLU(),
                                   nn.Linear(256, 256), nn.ReLU(), nn.Linear(256, len(TARGET_NAMES)))
         self.register_buffer("mean", torch.tensor(c.target_mean, dtype=torch.float32), persistent=False)
         self.register_buffer("std", torch.tensor(c.target_std, dtype=torch.float32), persistent=False)
@@ -123,11 +133,17 @@ class LayoutPerception(nn.Module):
         _, h = self.text(packed)  # (2, B, text_dim / 2): the last state of each direction
         return torch.cat([h[0], h[1]], dim=-1)
 
-    def forward(self, images: dict[str, Tensor], token_ids: Tensor, lengths: Tensor) -> Tensor:
-        """Normalised targets (B, 7) from float images (B, 3, H, W) in [0, 1]."""
+    def forward(self, images: dict[str, Tensor], token_ids: Tensor, lengths: Tensor,
+                return_maps: bool = False) -> Tensor | tuple[Tensor, dict[str, Tensor]]:
+        """Normalised targets (B, 7) from float images (B, 3, H, W) in [0, 1]; with `return_maps`, also each
+        camera's keypoint score maps (keypoint 0 is trained onto the object, 1 onto the goal)."""
         text = self.encode_text(token_ids, lengths)
-        points = [self.stems[cam](images[cam] * 2 - 1, text).flatten(1) for cam in self.config.cameras]
-        return self.head(torch.cat([*points, text], dim=-1))
+        points, maps = [], {}
+        for cam in self.config.cameras:
+            keypoints, maps[cam] = self.stems[cam](images[cam] * 2 - 1, text)
+            points.append(keypoints.flatten(1))
+        out = self.head(torch.cat([*points, text], dim=-1))
+        return (out, maps) if return_maps else out
 
     def batch_tokens(self, instructions: list[str]) -> tuple[Tensor, Tensor]:
         ids = [self.config.token_ids(s) for s in instructions]

@@ -20,6 +20,7 @@ from smolmem.perception.model import (
     LayoutPerception,
     LayoutPerceptionConfig,
     encode_targets,
+    grid_coordinates,
     position_error_cm,
     words,
 )
@@ -42,10 +43,30 @@ class PerceptionTrainSpec:
     steps: int = 3000
     batch_size: int = 64
     lr: float = 1e-3
-    cameras: list[str] = field(default_factory=lambda: ["top"])
+    cameras: list[str] = field(default_factory=lambda: ["top", "wrist"])
     image_size: int = 128
     seed: int = 0
     eval_every: int = 500
+    heatmap_weight: float = 0.1  # keypoints 0 and 1 are also taught where the object and the goal appear
+    heatmap_sigma: float = 0.1  # the target's width, in [-1, 1] image units (~1.5 feature cells)
+
+
+def heatmap_loss(maps: dict[str, torch.Tensor], points: dict[str, torch.Tensor], sigma: float) -> torch.Tensor:
+    """Cross-entropy of keypoints 0 (object) and 1 (goal) of each camera against a Gaussian where that thing
+    appears in the image (out of view: no loss). It gives the score maps a gradient at the right cell from the
+    first step; through the soft-argmax alone a 4-pixel cube gets almost none."""
+    losses = []
+    for cam, logits in maps.items():
+        h, w = logits.shape[-2:]
+        uv = points[cam]  # (B, 2 things, 2)
+        visible = ~torch.isnan(uv).any(-1)
+        uv = torch.nan_to_num(uv)
+        gx, gy = grid_coordinates(w), grid_coordinates(h)
+        d2 = (gx.view(1, 1, 1, w) - uv[..., 0, None, None]) ** 2 + (gy.view(1, 1, h, 1) - uv[..., 1, None, None]) ** 2
+        target = torch.softmax(-d2.flatten(2) / (2 * sigma**2), dim=-1)
+        ce = -(target * logits[:, :2].flatten(2).log_softmax(-1)).sum(-1)
+        losses.append((ce * visible).sum() / visible.sum().clamp(min=1))
+    return torch.stack(losses).mean()
 
 
 def _tensors(frames: LayoutFrames, index: np.ndarray, cameras: list[str]) -> dict[str, torch.Tensor]:
@@ -100,17 +121,21 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
         model.train()
         index = rng.choice(len(train), size=spec.batch_size, replace=False)
         batch_ids = ids[index][:, : int(lengths[index].max())]
-        pred = model(_tensors(train, index, spec.cameras), batch_ids, lengths[index])
-        loss = torch.nn.functional.smooth_l1_loss(pred, norm_targets[index], beta=0.1)
+        pred, maps = model(_tensors(train, index, spec.cameras), batch_ids, lengths[index], return_maps=True)
+        regression = torch.nn.functional.smooth_l1_loss(pred, norm_targets[index], beta=0.1)
+        where = heatmap_loss(maps, {c: torch.from_numpy(train.image_points[c][index]) for c in spec.cameras},
+                             spec.heatmap_sigma)
+        loss = regression + spec.heatmap_weight * where
         optim.zero_grad(set_to_none=True)
         loss.backward()
         optim.step()
         sched.step()
         if step % 50 == 0:
-            bar.set_postfix(loss=f"{loss.item():.4f}")
+            bar.set_postfix(regression=f"{regression.item():.4f}", heatmap=f"{where.item():.3f}")
         if step % spec.eval_every == 0 or step == spec.steps:
             err = position_error_cm(predict_frames(model, val), val.states)
-            curve.append({"step": step, "loss": float(loss.item()), **err})
+            curve.append({"step": step, "regression_loss": float(regression.item()),
+                          "heatmap_loss": float(where.item()), **err})
             logger.info("step %d: held-out object %.2f cm, goal %.2f cm", step, err["object_xy_cm"],
                         err["goal_xy_cm"])
     train_s = time.perf_counter() - t0
@@ -136,4 +161,5 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
 def _head(frames: LayoutFrames, n: int) -> LayoutFrames:
     n = min(n, len(frames))
     return LayoutFrames(images={c: v[:n] for c, v in frames.images.items()}, instructions=frames.instructions[:n],
-                        states=frames.states[:n], seeds=frames.seeds[:n])
+                        states=frames.states[:n], seeds=frames.seeds[:n],
+                        image_points={c: v[:n] for c, v in (frames.image_points or {}).items()})
