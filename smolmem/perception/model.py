@@ -42,6 +42,15 @@ class LayoutPerceptionConfig:
     target_mean: list[float] = field(default_factory=lambda: [0.0] * len(TARGET_NAMES))
     target_std: list[float] = field(default_factory=lambda: [1.0] * len(TARGET_NAMES))
     task: str = ""  # the twin task id it was trained on (informative)
+    # environment_state values that never varied in training (PickPlace's cube height at the first frame), predicted
+    # exactly: a policy's normaliser divides them by a standard deviation of ~1e-10, so any error would explode
+    constant_state: list[float | None] = field(default_factory=lambda: [None] * len(ENVIRONMENT_STATE_NAMES))
+
+    def fix_constants(self, state: np.ndarray) -> np.ndarray:
+        for i, value in enumerate(self.constant_state):
+            if value is not None:
+                state[..., i] = value
+        return state
 
     def token_ids(self, instruction: str) -> list[int]:
         index = {w: i for i, w in enumerate(self.vocab)}
@@ -168,7 +177,7 @@ class LayoutPerception(nn.Module):
             tensors[cam] = torch.from_numpy(img).permute(2, 0, 1)[None].float() / 255
         ids, lengths = self.batch_tokens([instruction])
         out = self(tensors, ids, lengths) * self.std + self.mean
-        return decode_targets(out.numpy())[0]
+        return self.config.fix_constants(decode_targets(out.numpy()))[0]
 
     def save(self, folder: str | Path) -> Path:
         """Write config.json + model.safetensors to a temporary folder, then move it into place."""

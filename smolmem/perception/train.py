@@ -35,12 +35,12 @@ class PerceptionTrainSpec:
     output_dir: Path
     task: str = "PickPlace"
     robot: str = "so101"
-    layouts: int = 4000
+    layouts: int = 8000
     val_layouts: int = 200
     # seeds far from the datasets' (0, 1, …) and the evaluations' (100000, …), so neither is trained on
     start_seed: int = 1_000_000
     val_seed: int = 2_000_000
-    steps: int = 3000
+    steps: int = 1500
     batch_size: int = 64
     lr: float = 1e-3
     cameras: list[str] = field(default_factory=lambda: ["top", "wrist"])
@@ -84,7 +84,7 @@ def predict_frames(model: LayoutPerception, frames: LayoutFrames, batch: int = 1
         index = np.arange(start, min(start + batch, len(frames)))
         ids, lengths = model.batch_tokens([frames.instructions[i] for i in index])
         pred = model(_tensors(frames, index, model.config.cameras), ids, lengths) * model.std + model.mean
-        out.append(decode_targets(pred.numpy()))
+        out.append(model.config.fix_constants(decode_targets(pred.numpy())))
     return np.concatenate(out)
 
 
@@ -108,7 +108,9 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
     config = LayoutPerceptionConfig(cameras=list(spec.cameras), image_size=spec.image_size, vocab=vocab,
                                     target_mean=targets.mean(0).tolist(),
                                     target_std=np.maximum(targets.std(0), 1e-3).tolist(),
-                                    task=f"{spec.robot.upper()}{spec.task}-v0")
+                                    task=f"{spec.robot.upper()}{spec.task}-v0",
+                                    constant_state=[float(np.median(col)) if col.std() < 1e-6 else None
+                                                    for col in train.states.T])
     model = LayoutPerception(config)
     norm_targets = torch.from_numpy((targets - targets.mean(0)) / np.array(config.target_std, dtype=np.float32))
     ids, lengths = model.batch_tokens(train.instructions)
