@@ -14,6 +14,7 @@ TASK=${2:?task: PickPlace, CueRecall or Conveyor}
 LAYOUTS=${LAYOUTS:-8000}
 PERCEPTION_STEPS=${PERCEPTION_STEPS:-1500}
 EVAL_EPISODES=${EVAL_EPISODES:-30}
+export N_ACTION_STEPS=${N_ACTION_STEPS:-50}
 export OUT=${OUT:-outputs/recipes/${ROBOT}_${TASK}_state}
 BIN=${BIN:-.venv/bin}
 CKPT=$OUT/train/policy/checkpoints/last/pretrained_model
@@ -22,4 +23,4 @@ CKPT=$OUT/train/policy/checkpoints/last/pretrained_model
 [ -f "$OUT/perception/model/model.safetensors" ] || "$BIN/smolmem" perception train --robot "$ROBOT" --task "$TASK" \
     --layouts "$LAYOUTS" --steps "$PERCEPTION_STEPS" --output "$OUT/perception"
 "$BIN/smolmem" eval --policy "$CKPT" --robot "$ROBOT" --task "$TASK" --episodes "$EVAL_EPISODES" \
-    --perception "$OUT/perception/model" --output "$OUT/eval_perceived"
+    --n-action-steps "$N_ACTION_STEPS" --perception "$OUT/perception/model" --output "$OUT/eval_perceived"

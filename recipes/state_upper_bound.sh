@@ -16,6 +16,7 @@ TASK=${2:?task: PickPlace, CueRecall or Conveyor}
 EPISODES=${EPISODES:-125}
 STEPS=${STEPS:-3000}
 EVAL_EPISODES=${EVAL_EPISODES:-30}
+N_ACTION_STEPS=${N_ACTION_STEPS:-50}  # PickPlace: executing the whole chunk grasps more often than 25 (docs/results.md)
 OUT=${OUT:-outputs/recipes/${ROBOT}_${TASK}_state}
 BIN=${BIN:-.venv/bin}
 NAME=local/${ROBOT}_$(echo "$TASK" | tr '[:upper:]' '[:lower:]')_state
@@ -28,4 +29,4 @@ NAME=local/${ROBOT}_$(echo "$TASK" | tr '[:upper:]' '[:lower:]')_state
     --policy.use_environment_state=true --policy.spatial_keypoints=8 --policy.scheduler_warmup_steps=50 \
     --policy.scheduler_decay_steps="$STEPS"
 "$BIN/smolmem" eval --policy "$OUT/train/policy/checkpoints/last/pretrained_model" --robot "$ROBOT" --task "$TASK" \
-    --episodes "$EVAL_EPISODES" --output "$OUT/eval"
+    --episodes "$EVAL_EPISODES" --n-action-steps "$N_ACTION_STEPS" --output "$OUT/eval"

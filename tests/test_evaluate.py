@@ -129,3 +129,12 @@ def test_gate_bar_length_follows_the_gate():
     low, high = orange_pixels(0.2), orange_pixels(0.8)
     assert high > 3 * low > 0
     assert draw_gate_frame(cams, None, None, 0, "x").shape == (128 + 40, 128, 3)
+
+
+def test_n_action_steps_beyond_the_chunk_is_refused_before_any_rollout(tiny_smolmem, tmp_path):
+    proc = subprocess.run([str(BIN / "smolmem"), "eval", "--policy", str(tiny_smolmem), "--task", "PickPlace",
+                           "--episodes", "1", "--n-action-steps", "11", "--output", str(tmp_path)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert "n_action_steps 11 is outside 1..10" in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "eval_info.json").exists()

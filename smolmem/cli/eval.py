@@ -38,6 +38,9 @@ def add_parser(sub) -> None:
                    help="for a checkpoint trained on the layout (--environment-state layout): a `smolmem perception "
                         "train` model folder; the policy then reads what it sees in the first frame, not the sim's "
                         "state, so it runs on pixels alone")
+    p.add_argument("--n-action-steps", type=int, default=None,
+                   help="actions executed from each predicted chunk before the next is predicted (default: the "
+                        "checkpoint's n_action_steps; at most its chunk_size)")
     p.add_argument("--bf16", action="store_true", help="SmolMem: bf16 inference (--policy.inference_dtype=bfloat16)")
     p.set_defaults(func=cmd_eval)
 
@@ -54,6 +57,15 @@ def task_id(task: str, robot: str) -> str:
     return f"{robot.upper()}{task}-v0"
 
 
+def _overrides(args) -> dict:
+    overrides = {"inference_dtype": "bfloat16"} if args.bf16 else {}
+    if args.n_action_steps is not None:
+        if args.n_action_steps < 1:
+            raise SmolMemError("--n-action-steps must be at least 1")
+        overrides["n_action_steps"] = args.n_action_steps
+    return overrides
+
+
 def cmd_eval(args) -> int:
     from tqdm import tqdm
 
@@ -68,7 +80,7 @@ def cmd_eval(args) -> int:
                     start_seed=args.seed, workers=args.workers, videos=args.videos, output_dir=args.output,
                     device=args.device, image_size=args.image_size,
                     cameras=args.cameras.split(",") if args.cameras else None,
-                    rename_map=rename, policy_overrides={"inference_dtype": "bfloat16"} if args.bf16 else {},
+                    rename_map=rename, policy_overrides=_overrides(args),
                     environment_state_noise=args.state_noise_cm / 100, layout_perception=args.perception)
     bar = tqdm(total=args.episodes, desc=f"eval {spec.task}", unit="ep")
     wins = 0

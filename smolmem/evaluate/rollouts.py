@@ -267,6 +267,9 @@ def evaluate(spec: EvalSpec, progress: Callable[[dict], None] | None = None) -> 
     if spec.episodes < 1:
         raise SmolMemError("--episodes must be at least 1")
     policy_cfg = load_policy_config(spec.policy_path)  # fail fast, before any process starts
+    steps, chunk = spec.policy_overrides.get("n_action_steps"), getattr(policy_cfg, "chunk_size", None)
+    if steps is not None and chunk is not None and not 1 <= steps <= chunk:
+        raise SmolMemError(f"n_action_steps {steps} is outside 1..{chunk}: the checkpoint predicts chunks of {chunk}")
     spec = resolve_inputs(spec, policy_cfg)
     if spec.environment_state_noise and not spec.environment_state:
         raise SmolMemError("a state noise applies to a checkpoint that reads the sim's observation.environment_state "
