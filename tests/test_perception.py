@@ -67,6 +67,10 @@ def test_save_load_predicts_the_same_and_leaves_no_partial_folder(tmp_path):
         loaded.predict({"wrist": frames.images["top"][0]}, frames.instructions[0])
     with pytest.raises(SmolMemError, match="is not a layout perception"):
         LayoutPerception.load(tmp_path)
+    weights = tmp_path / "model" / "model.safetensors"
+    weights.write_bytes(weights.read_bytes()[:1000])  # a truncated download
+    with pytest.raises(SmolMemError, match="cannot be loaded"):
+        LayoutPerception.load(tmp_path / "model")
 
 
 def test_the_twin_reads_the_layout_from_the_perception_not_the_simulator(tmp_path):

@@ -4,6 +4,7 @@ its safetensors save/load."""
 from __future__ import annotations
 
 import json
+import logging
 import math
 import re
 import shutil
@@ -17,6 +18,8 @@ from torch import Tensor, nn
 
 from smolmem.errors import SmolMemError
 from smolmem.sim.tasks.base import ENVIRONMENT_STATE_NAMES
+
+logger = logging.getLogger(__name__)
 
 PAD, UNK = "<pad>", "<unk>"
 # what the network regresses: the yaw as (sin 4·yaw, cos 4·yaw), because a cube looks the same every 90°
@@ -175,6 +178,10 @@ class LayoutPerception(nn.Module):
                 raise SmolMemError(f"the layout perception was trained on {self.config.image_size}-pixel "
                                    f"images; camera {cam!r} gives {img.shape}: render the twin at that size")
             tensors[cam] = torch.from_numpy(img).permute(2, 0, 1)[None].float() / 255
+        unknown = sorted(set(words(instruction)) - set(self.config.vocab))
+        if unknown:
+            logger.warning("the layout perception never saw the word(s) %s in training; it reads them as unknown",
+                           unknown)
         ids, lengths = self.batch_tokens([instruction])
         out = self(tensors, ids, lengths) * self.std + self.mean
         return self.config.fix_constants(decode_targets(out.numpy()))[0]
@@ -216,8 +223,13 @@ class LayoutPerception(nn.Module):
         if raw.pop("type", None) != "smolmem_layout_perception":
             raise SmolMemError(f"{cfg_path} is not a smolmem layout perception config")
         raw.pop("state_names", None)
-        model = cls(LayoutPerceptionConfig(**raw))
-        model.load_state_dict(load_file(str(weights)))
+        try:
+            model = cls(LayoutPerceptionConfig(**raw))
+            model.load_state_dict(load_file(str(weights)))
+        except Exception as err:  # a truncated file, weights of another shape, an unknown config key
+            raise SmolMemError(f"the layout perception at {folder} cannot be loaded ({type(err).__name__}: "
+                               f"{str(err).splitlines()[0][:200] if str(err) else ''}); train it again with "
+                               "`smolmem perception train`") from err
         return model.eval()
 
 
