@@ -19,6 +19,7 @@ from smolmem.perception.model import (
     UNK,
     LayoutPerception,
     LayoutPerceptionConfig,
+    decode_targets,
     encode_targets,
     grid_coordinates,
     position_error_cm,
@@ -76,8 +77,6 @@ def _tensors(frames: LayoutFrames, index: np.ndarray, cameras: list[str]) -> dic
 @torch.no_grad()
 def predict_frames(model: LayoutPerception, frames: LayoutFrames, batch: int = 128) -> np.ndarray:
     """Predicted environment_state rows (N, 6) for a set of frames."""
-    from smolmem.perception.model import decode_targets
-
     model.eval()
     out = []
     for start in range(0, len(frames), batch):
@@ -143,11 +142,12 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
     train_s = time.perf_counter() - t0
     model.save(out / "model")
 
+    fit = _head(train, 500)
     mean_state = np.repeat(train.states.mean(0, keepdims=True), len(val), axis=0)
     report = {
         "spec": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(spec).items()},
         "held_out": position_error_cm(predict_frames(model, val), val.states),
-        "training_fit": position_error_cm(predict_frames(model, _head(train, 500)), _head(train, 500).states),
+        "training_fit": position_error_cm(predict_frames(model, fit), fit.states),
         "predicting_the_mean": position_error_cm(mean_state, val.states),
         "curve": curve,
         "render_s": render_s, "train_s": train_s, "step_s": train_s / spec.steps,
