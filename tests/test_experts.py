@@ -35,3 +35,32 @@ def test_wrong_spot_fails_the_episode():
     while not (terminated or truncated):
         _, _, terminated, truncated, info = env.step(expert.act())
     assert terminated and not info["is_success"]
+
+
+@pytest.mark.parametrize("robot", ["so101", "so100"])
+@pytest.mark.parametrize("shift_mm", [-4.0, 4.0])
+def test_pick_place_expert_grasps_a_cube_it_locates_a_few_mm_and_degrees_off(robot, shift_mm):
+    """Demonstrations a policy can imitate: the open jaws clear the cube with room to spare, so an imitation that
+    is a few mm and degrees off still grasps (centred on the cube, the fixed jaw cleared it by 0.5 mm)."""
+    import numpy as np
+
+    from smolmem.sim.env import TwinEnv
+    from smolmem.sim.experts import PickPlaceExpert
+
+    env = TwinEnv("PickPlace", robot=robot, image_size=64, cameras=("top",))
+    wins = 0
+    for seed in range(3):
+        env.reset(seed=seed)
+        expert = PickPlaceExpert(env)
+        heading = expert.grasp_yaw(np.array([*env.episode.extras["cube_xy"], 0.0]), env.episode.extras["cube_yaw"])
+        # mislead it along the jaws' closing direction, the way that lands a jaw on the cube
+        env.episode.extras["cube_xy"] = env.episode.extras["cube_xy"] + shift_mm / 1000 * np.array(
+            [np.cos(heading), np.sin(heading)])
+        env.episode.extras["cube_yaw"] += np.radians(20)
+        expert.reset()
+        info, terminated, truncated = {}, False, False
+        while not (terminated or truncated):
+            _, _, terminated, truncated, info = env.step(expert.act())
+        wins += bool(info["is_success"])
+    env.close()
+    assert wins == 3, f"{robot}: grasped {wins}/3 with a {shift_mm} mm, 20 degree error"

@@ -20,6 +20,10 @@ from smolmem.sim.tasks.conveyor import BELT_TOP
 HOVER_Z = 0.065
 GRIP_OPEN = 55.0
 GRIP_CLOSED = 0.0
+# The TCP is where a closed grip holds the cube: centred on it, the fixed jaw's face clears the cube by 0.5 mm.
+# The open jaws descend this far nearer the fixed jaw's side (the cube sits mid-opening), so that a few mm or
+# degrees of error still clear it; closing slides the cube onto the fixed jaw.
+OPEN_JAW_OFFSET = 0.01
 
 Target = np.ndarray | Callable[[int], np.ndarray]
 
@@ -97,6 +101,10 @@ class WaypointExpert(abc.ABC):
         """Jaw heading the arm reaches at `pos` with the wrist roll near zero."""
         return float(np.arctan2(pos[1], pos[0]) + self._yaw_offset)
 
+    def open_jaw_target(self, pos: np.ndarray, yaw: float) -> np.ndarray:
+        """Where the TCP descends with open jaws to grasp an object centred at `pos` with jaw heading `yaw`."""
+        return pos - OPEN_JAW_OFFSET * np.array([np.cos(yaw), np.sin(yaw), 0.0])
+
     def grasp_yaw(self, pos: np.ndarray, object_yaw: float) -> float:
         """Of the four headings that grasp a cube of yaw `object_yaw`, the one nearest the natural heading."""
         natural = self.natural_yaw(pos)
@@ -114,12 +122,13 @@ class PickPlaceExpert(WaypointExpert):
         cube = np.array([*ex["cube_xy"], CUBE_HALF])
         target = np.array([*ex["target_xy"], 0.0])
         yaw = self.grasp_yaw(cube, ex["cube_yaw"])
+        grasp = self.open_jaw_target(cube, yaw)
         place_yaw = self.natural_yaw(target)
         release_z = 0.06 if ex["use_bowl"] else 0.028
         return [
-            Waypoint(cube + [0, 0, HOVER_Z - CUBE_HALF], yaw, GRIP_OPEN, 30),
-            Waypoint(cube + [0, 0, 0.002], yaw, GRIP_OPEN, 18),
-            Waypoint(cube + [0, 0, 0.002], yaw, GRIP_CLOSED, 12),
+            Waypoint(grasp + [0, 0, HOVER_Z - CUBE_HALF], yaw, GRIP_OPEN, 30),
+            Waypoint(grasp + [0, 0, 0.002], yaw, GRIP_OPEN, 18),
+            Waypoint(grasp + [0, 0, 0.002], yaw, GRIP_CLOSED, 12),
             Waypoint(cube + [0, 0, HOVER_Z + 0.01], yaw, GRIP_CLOSED, 20),
             Waypoint(target + [0, 0, HOVER_Z + 0.01], place_yaw, GRIP_CLOSED, 35),
             Waypoint(target + [0, 0, release_z], place_yaw, GRIP_CLOSED, 15),
@@ -159,10 +168,13 @@ class ConveyorExpert(WaypointExpert):
         grasp_z = BELT_TOP + CUBE_HALF + 0.002
         bowl = np.array([*ex["bowl_xy"], 0.0])
         place_yaw = self.natural_yaw(bowl)
+        def jaws_at(step: int) -> np.ndarray:
+            return self.open_jaw_target(cube_at(step), yaw)
+
         return [
-            Waypoint(cube_at(meet + self.DESCEND) + [0, 0, HOVER_Z - grasp_z + BELT_TOP], yaw, GRIP_OPEN, self.APPROACH),
-            Waypoint(lambda s: _at_z(cube_at(s + 3), grasp_z), yaw, GRIP_OPEN, self.DESCEND),
-            Waypoint(lambda s: _at_z(cube_at(s), grasp_z), yaw, GRIP_CLOSED, self.CLOSE),
+            Waypoint(jaws_at(meet + self.DESCEND) + [0, 0, HOVER_Z - grasp_z + BELT_TOP], yaw, GRIP_OPEN, self.APPROACH),
+            Waypoint(lambda s: _at_z(jaws_at(s + 3), grasp_z), yaw, GRIP_OPEN, self.DESCEND),
+            Waypoint(lambda s: _at_z(jaws_at(s), grasp_z), yaw, GRIP_CLOSED, self.CLOSE),
             Waypoint(lambda s: _at_z(cube_at(meet + self.DESCEND + self.CLOSE), HOVER_Z + 0.02), yaw, GRIP_CLOSED, 18),
             Waypoint(bowl + [0, 0, HOVER_Z + 0.02], place_yaw, GRIP_CLOSED, 30),
             Waypoint(bowl + [0, 0, 0.06], place_yaw, GRIP_CLOSED, 12),
