@@ -26,7 +26,7 @@ def _stages(out: Path) -> dict:
 @pytest.mark.slow
 def test_quick_demo_resumes_after_interruption_and_writes_a_consistent_report(tmp_path):
     out = tmp_path / "demo"
-    cmd = [str(BIN / "smolmem"), "demo", "--quick", "--world-model", "--output", str(out)]
+    cmd = [str(BIN / "smolmem"), "demo", "--quick", "--world-model", "--perceived", "--output", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             preexec_fn=_sigint_as_in_a_terminal)
     deadline = time.time() + 600
@@ -61,6 +61,14 @@ def test_quick_demo_resumes_after_interruption_and_writes_a_consistent_report(tm
     on = SmolMemPolicy.from_pretrained(out / "train" / "smolmem" / "checkpoints" / "last" / "pretrained_model")
     off = SmolMemPolicy.from_pretrained(out / "train" / "memory_off" / "checkpoints" / "last" / "pretrained_model")
     assert on.config.use_memory and not off.config.use_memory and on.config.backbone == "nano"
+    # PickPlace on pixels: a policy told the layout, evaluated on what the perception sees
+    from smolmem.perception import LayoutPerception
+
+    seen = SmolMemPolicy.from_pretrained(out / "train" / "perceived" / "checkpoints" / "last" / "pretrained_model")
+    assert seen.config.use_environment_state and seen.config.n_action_steps == 50 and not seen.config.use_memory
+    assert LayoutPerception.load(out / "perception" / "model").config.task == "SO101PickPlace-v0"
+    told = LeRobotDataset("smolmem/demo_so101_pick_place", root=out / "dataset_pick_place")
+    assert told.meta.total_episodes == 2 and "observation.environment_state" in told.meta.features
 
     results = json.loads((out / "results.json").read_text())
     table = {}
@@ -68,7 +76,8 @@ def test_quick_demo_resumes_after_interruption_and_writes_a_consistent_report(tm
         m = re.match(r"\| (\w+) \| (\w+) \| (\d+)/(\d+) \| ([\d.]+) \| ([\d.]+)–([\d.]+) \|", line)
         if m:
             table[(m[1], m[2])] = (int(m[3]), int(m[4]), float(m[5]), float(m[6]), float(m[7]))
-    assert len(table) == 4 == len(results["rows"])
+    assert len(table) == 5 == len(results["rows"]) and ("PickPlace", "perceived") in table
+    assert any(g["what"] == "PickPlace, perceived" for g in results["goals"])
     for r in results["rows"]:
         k, n, pc, lo, hi = table[(r["task"], r["variant"])]
         assert (k, n) == (r["successes"], r["n"]) and pc == round(r["pc_success"], 1)
@@ -101,6 +110,10 @@ def test_budget_scales_the_plan():
     default, longer = plan_for(Path("x")), plan_for(Path("x"), budget_minutes=60)
     assert longer.steps > default.steps and longer.eval_episodes >= default.eval_episodes
     assert sum(plan_for(Path("x"), budget_minutes=25).estimate_s().values()) <= 26 * 60
+    seen = plan_for(Path("x"), perceived=True)
+    assert ("perceived", "PickPlace") in seen.runs() and ("perceived", "PickPlace") not in default.runs()
+    assert sum(seen.estimate_s().values()) > sum(default.estimate_s().values())  # its stages are planned for
+    assert sum(plan_for(Path("x"), budget_minutes=30, perceived=True).estimate_s().values()) <= 31 * 60
     with pytest.raises(SmolMemError, match="too short"):
         plan_for(Path("x"), budget_minutes=2)
 

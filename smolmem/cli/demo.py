@@ -11,7 +11,10 @@ def add_parser(sub) -> None:
                        description="Records scripted CueRecall and PickPlace demonstrations in the SO-101 twin, "
                                    "trains the nano SmolMem policy with memory on and off under the same budget, "
                                    "evaluates both on held-out seeds and writes report.md with plots, videos and a "
-                                   "Rerun recording. Re-running the same command resumes an interrupted demo.")
+                                   "Rerun recording. With --perceived, PickPlace also runs on pixels through a "
+                                   "layout perception: a PickPlace policy told where the cube and the goal are, "
+                                   "and a small CNN, trained on the twin's renders, that sees it. Re-running the "
+                                   "same command resumes an interrupted demo.")
     p.add_argument("--output", type=Path, default=None,
                    help="output folder (default outputs/demo/<date>; an existing demo folder is resumed)")
     p.add_argument("--quick", action="store_true", help="a few-minute smoke run (tiny data and training)")
@@ -20,6 +23,9 @@ def add_parser(sub) -> None:
     p.add_argument("--steps", type=int, default=None,
                    help="training steps per variant, keeping the default data (default 1300, ~23 min; "
                         "docs/results.md has the success at other step counts)")
+    p.add_argument("--perceived", action="store_true",
+                   help="also PickPlace on pixels: a PickPlace policy told the layout, evaluated on what a layout "
+                        "perception (trained on the twin's renders) sees; ~21 more minutes, >= 70%% in our runs")
     p.add_argument("--world-model", action="store_true",
                    help="also train the world model and use its imagination (~60%% slower policy steps on a CPU)")
     p.set_defaults(func=cmd_demo)
@@ -30,7 +36,8 @@ def cmd_demo(args) -> int:
     from smolmem.errors import SmolMemError
 
     out = args.output or Path("outputs/demo") / dt.date.today().isoformat()
-    plan = plan_for(out, budget_minutes=args.budget_minutes, quick=args.quick, world_model=args.world_model)
+    plan = plan_for(out, budget_minutes=args.budget_minutes, quick=args.quick, world_model=args.world_model,
+                    perceived=args.perceived)
     if args.steps is not None:
         if args.steps < 1:
             raise SmolMemError(f"--steps must be at least 1 (got {args.steps})")

@@ -1,5 +1,9 @@
 """The main job: record SO-101 twin demonstrations, train SmolMem with and without memory, evaluate, report.
 
+With `perceived`, PickPlace also gets the route that works on pixels: a PickPlace-only policy that reads the
+layout (where the named cube and the goal are), and a small perception, trained on the twin's renders, that
+tells it the layout from the first frame's cameras and instruction (docs/results.md, "The grasp").
+
 Every stage writes its outputs under one folder and is marked done in `demo_state.json` only when it
 finished, so re-running the same command continues where it stopped: recording resumes its dataset,
 an interrupted training resumes from its last checkpoint, finished evaluations are kept.
@@ -23,6 +27,8 @@ from smolmem.training.presets import preset_args
 logger = logging.getLogger(__name__)
 
 REPO_ID = "smolmem/demo_so101"
+PERCEIVED_REPO_ID = "smolmem/demo_so101_pick_place"
+PERCEIVED = "perceived"  # the variant name of the PickPlace policy that reads the perceived layout
 STATE_FILE = "demo_state.json"
 EVAL_SEED = 100_000  # held out: demonstrations use seeds 0, 1, 2, ...
 MIN_FREE_MB = 5_000  # datasets, checkpoints and videos, plus ~3 GB of encoded prefixes shared by the variants
@@ -37,6 +43,9 @@ TRAIN_START_S = 20
 PREFILL_S_PER_FRAME = 0.013
 PREFIX_SHARE_S_PER_FRAME = 0.0012  # writing the encoded prefixes, or reading them back
 STEP_S = {"smolmem": 0.42, "memory_off": 0.23}  # 1300-step runs of 2026-12-14: 0.414 / 0.223, faster hour 0.374 / 0.173
+PERCEIVED_STEP_S = 0.20  # batch 32, memory off, one frame a sample (2026-12-16)
+PERCEPTION_RENDER_S_PER_LAYOUT = 0.0053
+PERCEPTION_STEP_S = 0.23
 WORLD_MODEL_STEP_S = 0.45
 WORLD_MODEL_SLOWDOWN = 1.6
 EVAL_S_PER_EPISODE = {"CueRecall": 1.8, "PickPlace": 2.5}
@@ -71,6 +80,16 @@ class DemoPlan:
     budget_minutes: float | None = None
     quick: bool = False
     variants: list[str] = field(default_factory=lambda: list(VARIANTS))
+    # PickPlace on pixels alone (the `perceived` variant, --perceived): its own layout-labelled PickPlace
+    # demonstrations, a policy told the layout, and the perception that sees it; ~21 more minutes here. Half
+    # the demonstrations and steps got 1/60 told the layout (docs/results.md).
+    perceived: bool = False
+    perceived_episodes: int = 125
+    perceived_steps: int = 3000
+    perceived_batch_size: int = 32
+    perception_layouts: int = 4000
+    perception_steps: int = 700
+    perception_batch_size: int = 64
 
     def record_task(self) -> str:
         """RecordConfig's task string: the tasks' turns in the ratio of their episode counts."""
@@ -85,29 +104,50 @@ class DemoPlan:
         evals = sum(EVAL_S_PER_EPISODE[t] * self.eval_episodes for t in self.tasks) * len(self.variants)
         wm = WORLD_MODEL_STEP_S * self.world_model_steps if self.world_model else 0.0
         factor = WORLD_MODEL_SLOWDOWN if self.world_model else 1.0
+        perceived = {}
+        if self.perceived:
+            n = self.perceived_episodes
+            record += RECORD_S_PER_EPISODE["PickPlace"] * n
+            perceived = {"perception": PERCEPTION_RENDER_S_PER_LAYOUT * self.perception_layouts
+                         + PERCEPTION_STEP_S * self.perception_steps,
+                         f"train {PERCEIVED}": TRAIN_START_S + PREFILL_S_PER_FRAME * FRAMES_PER_EPISODE["PickPlace"] * n
+                         + PERCEIVED_STEP_S * self.perceived_steps}
+            evals += EVAL_S_PER_EPISODE["PickPlace"] * self.eval_episodes
         return {"record": record, "world_model": wm, **{f"train {v}": s * factor for v, s in train.items()},
-                "evaluate": evals / max(1, self.eval_workers),
-                "overhead": OVERHEAD_S}
+                **perceived, "evaluate": evals / max(1, self.eval_workers), "overhead": OVERHEAD_S}
+
+    def runs(self) -> list[tuple[str, str]]:
+        """(variant, task) of every evaluation, in the report's order."""
+        pairs = [(v, t) for v in self.variants for t in self.tasks]
+        return pairs + ([(PERCEIVED, "PickPlace")] if self.perceived else [])
 
 
 def plan_for(output: Path, budget_minutes: float | None = None, quick: bool = False,
-             world_model: bool = False) -> DemoPlan:
-    """The default plan (~25 min here), a few-minute smoke run (`quick`), or one scaled to a budget."""
+             world_model: bool = False, perceived: bool = False) -> DemoPlan:
+    """The default plan (~25 min here, ~45 with `perceived`), a few-minute smoke run (`quick`), or one scaled to
+    a budget."""
     if quick:
         return DemoPlan(output=output, episodes={"CueRecall": 3, "PickPlace": 1}, steps=8, world_model=world_model,
                         world_model_steps=4,
-                        batch_size=2, eval_episodes=2, eval_workers=2, quick=True)
-    plan = DemoPlan(output=output, world_model=world_model)
+                        batch_size=2, eval_episodes=2, eval_workers=2, quick=True, perceived_episodes=2,
+                        perceived_steps=4, perceived_batch_size=4, perception_layouts=24, perception_steps=3,
+                        perception_batch_size=8, perceived=perceived)
+    plan = DemoPlan(output=output, world_model=world_model, perceived=perceived)
     if budget_minutes is None:
         return plan
     if budget_minutes < 5:
         raise SmolMemError(f"--budget-minutes {budget_minutes:g} is too short for a real run: use at least 5, "
                            "or --quick for a smoke test")
-    scale = budget_minutes / 25
+    default_minutes = sum(plan.estimate_s().values()) / 60 if perceived else 25
+    scale = budget_minutes / default_minutes
     plan.budget_minutes = budget_minutes
     layouts = max(4, min(100, round(25 * scale ** 0.5)))
     plan.episodes = {"CueRecall": 3 * layouts, "PickPlace": layouts}
     plan.eval_episodes = max(10, min(100, round(30 * scale ** 0.5)))
+    plan.perceived_episodes = max(10, min(250, round(125 * scale ** 0.5)))
+    plan.perceived_steps = max(100, round(3000 * scale))
+    plan.perception_layouts = max(500, min(8000, round(4000 * scale)))
+    plan.perception_steps = max(100, round(700 * scale))
     per_step = sum(STEP_S[v] for v in plan.variants) * (WORLD_MODEL_SLOWDOWN if world_model else 1.0)
     fixed = sum(plan.estimate_s().values()) - per_step * plan.steps  # everything but the training steps
     plan.steps = max(50, int((budget_minutes * 60 - fixed) / per_step))
@@ -175,6 +215,71 @@ class Demo:
         self._mark("record", {"root": str(root), "episodes": ds.meta.total_episodes, "frames": ds.meta.total_frames,
                               "seconds": bar.format_dict["elapsed"]})
 
+    def record_perceived(self) -> None:
+        """PickPlace demonstrations labelled with the first frame's layout (observation.environment_state)."""
+        from tqdm import tqdm
+
+        from smolmem.sim.record import RecordConfig, record_dataset
+
+        if self.done("record_perceived"):
+            return
+        root = self.out / "dataset_pick_place"
+        n = self.plan.perceived_episodes
+        bar = tqdm(total=n, desc="1/4 recording PickPlace told the layout", unit="ep")
+        cfg = RecordConfig(repo_id=PERCEIVED_REPO_ID, root=root, task="PickPlace", episodes=n,
+                           environment_state="layout", resume=(root / "meta" / "info.json").is_file())
+        try:
+            ds = record_dataset(cfg, progress=lambda done, _t, _k: bar.update(done - bar.n))
+        finally:
+            bar.close()
+        self._mark("record_perceived", {"root": str(root), "episodes": ds.meta.total_episodes,
+                                        "frames": ds.meta.total_frames, "seconds": bar.format_dict["elapsed"]})
+
+    def train_perception(self) -> Path:
+        """The layout perception: a small CNN trained on the twin's rendered first frames, labelled by the sim."""
+        from smolmem.perception.train import PerceptionTrainSpec, train_layout_perception
+
+        folder = self.out / "perception"
+        if not self.done("perception"):
+            p = self.plan
+            self.say(f"3/4 training the layout perception: {p.perception_layouts} rendered layouts, "
+                     f"{p.perception_steps} steps (about {p.estimate_s()['perception'] / 60:.0f} min)")
+            shutil.rmtree(folder, ignore_errors=True)  # an interrupted run starts again (it is a few minutes)
+            spec = PerceptionTrainSpec(output_dir=folder, task="PickPlace", layouts=p.perception_layouts,
+                                       val_layouts=max(8, min(200, p.perception_layouts // 20)),
+                                       steps=p.perception_steps, batch_size=p.perception_batch_size,
+                                       eval_every=max(1, p.perception_steps))
+            report = train_layout_perception(spec)
+            self._mark("perception", {"seconds": report["render_s"] + report["train_s"], "steps": spec.steps,
+                                      "layouts": spec.layouts, "held_out": report["held_out"],
+                                      "model": str(folder / "model")})
+        return folder / "model"
+
+    def train_perceived(self) -> None:
+        """A PickPlace-only policy that reads the layout as one more token (memory off; whole chunks executed)."""
+        from smolmem.training.lerobot_runs import run_lerobot_train
+
+        stage = f"train_{PERCEIVED}"
+        if self.done(stage):
+            return
+        p = self.plan
+        run = self.out / "train" / PERCEIVED
+        steps = p.perceived_steps
+        start = time.perf_counter()
+        args = [f"--dataset.repo_id={PERCEIVED_REPO_ID}", f"--dataset.root={self.out / 'dataset_pick_place'}",
+                *BASE_ARGS, *preset_args("nano-cpu"), "--policy.use_memory=false", "--policy.use_world_model=false",
+                "--policy.use_environment_state=true", "--policy.spatial_keypoints=8",
+                # the whole 50-action chunk: it grasps more often than 25 (docs/results.md)
+                "--policy.n_action_steps=50", f"--batch_size={p.perceived_batch_size}", f"--steps={steps}",
+                f"--save_freq={steps if p.quick else max(1, steps // 4)}", f"--log_freq={max(1, min(25, steps // 8))}",
+                f"--policy.scheduler_warmup_steps={max(1, steps // 30)}", f"--policy.scheduler_decay_steps={steps}"]
+        run_lerobot_train(args, run, log=run.parent / f"{PERCEIVED}.log",
+                          progress=self._bar(f"3/4 training {PERCEIVED} (PickPlace told the layout)", steps),
+                          note=lambda text: self._active.set_postfix_str(text))
+        self._close_bar()
+        self._mark(stage, {"seconds": time.perf_counter() - start, "steps": steps, "batch_size": p.perceived_batch_size,
+                           "checkpoint": str(run / "checkpoints" / "last" / "pretrained_model")})
+
     def _train_args(self, steps: int) -> list[str]:
         return [f"--dataset.repo_id={REPO_ID}", f"--dataset.root={self.out / 'dataset'}", *BASE_ARGS,
                 *preset_args("nano-cpu"), f"--policy.memory_group_size={self.plan.group_size}",
@@ -219,7 +324,7 @@ class Demo:
         self._mark(stage, {"seconds": time.perf_counter() - start, "steps": p.steps, "batch_size": batch,
                            "checkpoint": str(run / "checkpoints" / "last" / "pretrained_model")})
 
-    def evaluate(self, variant: str, task: str) -> None:
+    def evaluate(self, variant: str, task: str, perception: Path | None = None) -> None:
         from tqdm import tqdm
 
         from smolmem.evaluate.rollouts import EvalSpec, evaluate
@@ -231,6 +336,7 @@ class Demo:
         spec = EvalSpec(policy_path=str(self.out / "train" / variant / "checkpoints" / "last" / "pretrained_model"),
                         task=f"SO101{task}-v0", episodes=p.eval_episodes, start_seed=EVAL_SEED, workers=p.eval_workers,
                         videos=p.videos, rerun=variant == "smolmem", label=variant,
+                        layout_perception=str(perception) if perception else None,
                         output_dir=self.out / "eval" / variant / task)
         bar = tqdm(total=p.eval_episodes, desc=f"4/4 evaluating {variant} on {task}", unit="ep")
         info = evaluate(spec, lambda item: bar.update(1))
@@ -264,13 +370,18 @@ class Demo:
         self.say(f"smolmem demo -> {self.out}  (estimated {sum(est.values()) / 60:.0f} min on a 2-core CPU: "
                  + ", ".join(f"{k} {v / 60:.1f}" for k, v in est.items()) + " min)")
         self.record()
+        if self.plan.perceived:
+            self.record_perceived()
         world_model = self.train_world_model() if self.plan.world_model else None
         for variant in self.plan.variants:
             self.train(variant, world_model)
         shutil.rmtree(self.out / PREFIX_CACHE, ignore_errors=True)
-        for variant in self.plan.variants:
-            for task in self.plan.tasks:
-                self.evaluate(variant, task)
+        perception = None
+        if self.plan.perceived:
+            perception = self.train_perception()
+            self.train_perceived()
+        for variant, task in self.plan.runs():
+            self.evaluate(variant, task, perception if variant == PERCEIVED else None)
         report = write_report(self.out, self.state, self.plan)
         self.say(f"report: {report}")
         return report

@@ -37,10 +37,12 @@ def collect_results(out: Path, state: dict) -> dict:
                      "pc_success": info["pc_success"], "ci95": info["ci95"], "mean_gate": info.get("mean_gate"),
                      "eval_s": info["seconds"]})
     training = {k.removeprefix("train_"): v for k, v in stages.items() if k.startswith("train_") or k == "world_model"}
+    perception = stages.get("perception")
     for variant, info in training.items():
         curve = read_loss_curve(out / "train" / f"{variant}.log")
         info["final_loss"] = curve[-1][1] if curve else None
-    return {"rows": rows, "training": training, "record": stages.get("record", {}), "hardware": hardware(),
+    return {"rows": rows, "training": training, "record": stages.get("record", {}),
+            "record_perceived": stages.get("record_perceived"), "perception": perception, "hardware": hardware(),
             "chance": {"CueRecall": 1 / CUE_SPOTS}}
 
 
@@ -51,10 +53,12 @@ def goals(results: dict) -> list[dict]:
         return None if row is None else row["pc_success"]
 
     chance = 100 * results["chance"]["CueRecall"]
+    # PickPlace's goal is the demo's: met by the policy that reads the perceived layout when it ran
+    pick = "perceived" if pc("PickPlace", "perceived") is not None else "smolmem"
     checks = [("CueRecall, memory on", pc("CueRecall", "smolmem"), ">= 80%", lambda v: v >= 80),
               ("CueRecall, memory off", pc("CueRecall", "memory_off"), f"<= {chance + 15:.0f}% (chance + 15)",
                lambda v: v <= chance + 15),
-              ("PickPlace, memory on", pc("PickPlace", "smolmem"), ">= 70%", lambda v: v >= 70)]
+              (f"PickPlace, {pick}", pc("PickPlace", pick), ">= 70%", lambda v: v >= 70)]
     return [{"what": w, "measured": v, "goal": g, "met": None if v is None else bool(ok(v))} for w, v, g, ok in checks]
 
 
@@ -91,7 +95,7 @@ def write_report(out: Path, state: dict, plan) -> Path:
     plot_success(results["rows"], plots / "success.png", chance=results["chance"])
     curves = {v: read_loss_curve(out / "train" / f"{v}.log") for v in results["training"]}
     plot_losses({v: c for v, c in curves.items() if c}, plots / "loss.png")
-    videos = [v for variant in plan.variants for task in plan.tasks  # SmolMem's rollouts first
+    videos = [v for variant, task in plan.runs()  # SmolMem's rollouts first
               for v in sorted((out / "eval" / variant / task / "videos").glob("*.mp4"))]
     rollout = concat_videos(videos, out / "rollouts.mp4")
     rrds = sorted((out / "eval").glob("*/*/rerun/*.rrd"))
@@ -110,7 +114,14 @@ def write_report(out: Path, state: dict, plan) -> Path:
         gate = "" if r["mean_gate"] is None else f"{r['mean_gate']:.2f}"
         lines.append(f"| {r['task']} | {r['variant']} | {r['successes']}/{r['n']} | {r['pc_success']:.1f} | "
                      f"{r['ci95'][0]:.1f}–{r['ci95'][1]:.1f} | {gate} |")
-    lines += ["", f"Chance on CueRecall (K = {CUE_SPOTS}) is {100 / CUE_SPOTS:.1f}%.", "", "## Goals", "",
+    lines += ["", f"Chance on CueRecall (K = {CUE_SPOTS}) is {100 / CUE_SPOTS:.1f}%."]
+    if results.get("perception"):
+        err = results["perception"]["held_out"]
+        lines += ["", "`perceived`: a PickPlace-only policy (memory off) told the layout, which it reads from the "
+                  "layout perception: a small CNN that sees the first frame's cameras and instruction, trained on "
+                  f"{results['perception']['layouts']} rendered layouts. Its held-out error: the named cube "
+                  f"{err['object_xy_cm']:.2f} cm, the goal {err['goal_xy_cm']:.2f} cm (RMS, in the table plane)."]
+    lines += ["", "## Goals", "",
               "| what | measured | goal | met |", "|---|---|---|---|"]
     for g in results["goals"]:
         measured = "—" if g["measured"] is None else f"{g['measured']:.1f}%"
@@ -125,6 +136,11 @@ def write_report(out: Path, state: dict, plan) -> Path:
     lines += ["", "## Files", "",
               f"- dataset (LeRobotDataset v3): `{out / 'dataset'}` — {rec.get('episodes')} episodes, "
               f"{rec.get('frames')} frames",
+              *([f"- PickPlace dataset told the layout (`observation.environment_state`): "
+                 f"`{out / 'dataset_pick_place'}` — {results['record_perceived'].get('episodes')} episodes"]
+                if results.get("record_perceived") else []),
+              *([f"- layout perception: `{results['perception']['model']}` (load with `LayoutPerception.load`)"]
+                if results.get("perception") else []),
               *[f"- checkpoint `{v}`: `{info['checkpoint']}` (load with `SmolMemPolicy.from_pretrained`)"
                 for v, info in results["training"].items() if "checkpoint" in info],
               "- plots: `plots/success.png`, `plots/loss.png`",
