@@ -350,6 +350,8 @@ class Demo:
         self._active = tqdm(total=total, desc=desc, unit="step")
 
         def progress(step: int, loss: float) -> None:
+            if self._active.n == 0:  # the first logged step: time the steps, not the frame encoding before them
+                self._active.reset(total=total)
             self._active.update(max(0, step - self._active.n))
             self._active.set_postfix(loss=f"{loss:.3f}")
 
