@@ -114,6 +114,37 @@ def test_the_policy_reads_the_state_only_when_asked_and_it_changes_the_actions(t
         loaded.predict_action_chunk(frame, noise=noise)
 
 
+def test_training_noise_offsets_the_told_positions_per_sample_in_metres_and_never_at_inference():
+    """--policy.environment_state_train_noise: a perception-like error, so a policy told the layout learns to
+    bear one; in the batch's normalised units it is metres / the dataset's std, on (x, y) values only."""
+    from types import SimpleNamespace
+
+    from smolmem.policy.modeling_smolmem import SmolMemPolicy
+
+    meta = SimpleNamespace(fps=30, features={OBS_ENV_STATE: {"names": environment_state_names("layout")}},
+                           stats={OBS_ENV_STATE: {"std": np.array([0.05, 0.1, 1e-9, 0.3, 0.04, 0.08])}})
+    policy = SmolMemPolicy(env_state_config(use_environment_state=True, environment_state_train_noise=0.01),
+                           dataset_meta=meta)
+    assert policy.config.environment_state_std == pytest.approx([0.05, 0.1, 0.0, 0.0, 0.04, 0.08])
+    torch.manual_seed(0)
+    told = torch.randn(3000, 2, 6)  # a batch of 3000 samples, groups of 2 frames
+    enc = SimpleNamespace(cognitive=torch.zeros(1), env_state=None)
+    policy.train()
+    policy._attach_env_state(enc, {OBS_ENV_STATE: told})
+    offset = enc.env_state.reshape(3000, 2, 6) - told
+    torch.testing.assert_close(offset[:, 0], offset[:, 1])  # one draw per sample, held over its frames
+    assert offset[:, 0, [2, 3]].abs().max() == 0  # height and yaw untouched
+    expected = torch.tensor([0.01 / 0.05, 0.01 / 0.1, 0.01 / 0.04, 0.01 / 0.08])
+    torch.testing.assert_close(offset[:, 0, [0, 1, 4, 5]].std(0), expected, rtol=0.05, atol=0.0)
+    policy.eval()
+    policy._attach_env_state(enc, {OBS_ENV_STATE: told})
+    torch.testing.assert_close(enc.env_state, told.flatten(0, 1))
+    with pytest.raises(SmolMemError, match="std"):  # made without the dataset's statistics
+        bare = SmolMemPolicy(env_state_config(use_environment_state=True, environment_state_train_noise=0.01))
+        bare.train()
+        bare._attach_env_state(enc, {OBS_ENV_STATE: told})
+
+
 def test_asking_for_the_state_without_it_in_the_dataset_is_a_clear_error():
     from smolmem.policy.modeling_smolmem import SmolMemPolicy
 

@@ -72,6 +72,10 @@ class SmolMemConfig(PreTrainedConfig):
     # has to see the layout, not a policy to deploy. Off: the key is dropped from the inputs if a dataset has it.
     use_environment_state: bool = False
     environment_state_kind: str | None = None  # "layout" or "live": taken from the dataset; evaluation gives the same
+    # Training only: offset the state's object and goal (x, y) by one Gaussian draw of this many metres per
+    # sample, as a perception's error would, so that a policy told the layout learns to bear one (0: off).
+    environment_state_train_noise: float = 0.0
+    environment_state_std: list[float] | None = None  # the dataset's std of its (x, y) values, 0 for the others
     num_steps: int = 10  # Euler steps at inference
     time_beta_alpha: float = 1.5
     time_beta_beta: float = 1.0
@@ -197,6 +201,8 @@ class SmolMemConfig(PreTrainedConfig):
             raise ValueError("SmolMem needs at least one camera (observation.images.<name>) in the dataset")
         if self.action_feature is None:
             raise ValueError("SmolMem needs an 'action' feature")
+        if self.environment_state_train_noise < 0:
+            raise ValueError("environment_state_train_noise is a standard deviation in metres (>= 0)")
         if self.use_environment_state and self.env_state_feature is None:
             raise ValueError("--policy.use_environment_state=true needs observation.environment_state in the dataset: "
                              "record the twin with `smolmem sim record --environment-state`")
