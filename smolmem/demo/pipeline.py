@@ -266,13 +266,10 @@ class Demo:
         run = self.out / "train" / PERCEIVED
         steps = p.perceived_steps
         start = time.perf_counter()
-        args = [f"--dataset.repo_id={PERCEIVED_REPO_ID}", f"--dataset.root={self.out / 'dataset_pick_place'}",
-                *BASE_ARGS, *preset_args("nano-cpu"), "--policy.use_memory=false", "--policy.use_world_model=false",
-                "--policy.use_environment_state=true", "--policy.spatial_keypoints=8",
+        args = [*self._train_args(steps, PERCEIVED_REPO_ID, "dataset_pick_place"), "--policy.use_memory=false",
+                "--policy.use_world_model=false", "--policy.use_environment_state=true", "--policy.spatial_keypoints=8",
                 # the whole 50-action chunk: it grasps more often than 25 (docs/results.md)
-                "--policy.n_action_steps=50", f"--batch_size={p.perceived_batch_size}", f"--steps={steps}",
-                f"--save_freq={steps if p.quick else max(1, steps // 4)}", f"--log_freq={max(1, min(25, steps // 8))}",
-                f"--policy.scheduler_warmup_steps={max(1, steps // 30)}", f"--policy.scheduler_decay_steps={steps}"]
+                "--policy.n_action_steps=50", f"--batch_size={p.perceived_batch_size}"]
         run_lerobot_train(args, run, log=run.parent / f"{PERCEIVED}.log",
                           progress=self._bar(f"3/4 training {PERCEIVED} (PickPlace told the layout)", steps),
                           note=lambda text: self._active.set_postfix_str(text))
@@ -280,8 +277,8 @@ class Demo:
         self._mark(stage, {"seconds": time.perf_counter() - start, "steps": steps, "batch_size": p.perceived_batch_size,
                            "checkpoint": str(run / "checkpoints" / "last" / "pretrained_model")})
 
-    def _train_args(self, steps: int) -> list[str]:
-        return [f"--dataset.repo_id={REPO_ID}", f"--dataset.root={self.out / 'dataset'}", *BASE_ARGS,
+    def _train_args(self, steps: int, repo_id: str = REPO_ID, dataset: str = "dataset") -> list[str]:
+        return [f"--dataset.repo_id={repo_id}", f"--dataset.root={self.out / dataset}", *BASE_ARGS,
                 *preset_args("nano-cpu"), f"--policy.memory_group_size={self.plan.group_size}",
                 f"--steps={steps}", f"--save_freq={steps if self.plan.quick else max(1, steps // 4)}",
                 f"--log_freq={max(1, min(25, steps // 8))}",

@@ -26,6 +26,7 @@ from torch import Tensor, nn
 from smolmem.errors import SmolMemError
 from smolmem.policy.backbone import TOKENS_PER_FRAME, Backbone, NanoBackbone, PrefixEncoding, TinyBackbone
 from smolmem.policy.configuration_smolmem import CHECKPOINT_FORMAT, SmolMemConfig
+from smolmem.policy.env_state_noise import perception_like_offset, xy_std
 from smolmem.policy.expert import ActionExpert, ExpertShape
 from smolmem.policy.frame_cache import FrameCache, frame_keys, pack_prefix, unpack_prefix
 from smolmem.policy.memory import BankState, MemoryStream, append_and_consolidate
@@ -243,9 +244,8 @@ class SmolMemPolicy(PreTrainedPolicy):
             if len(kinds) == 1 and kinds <= {"layout", "live"}:
                 config.environment_state_kind = kinds.pop()
             std = (getattr(meta, "stats", None) or {}).get(OBS_ENV_STATE, {}).get("std")
-            if std is not None and len(names) == len(std):  # the noise's scale: (x, y) values only
-                config.environment_state_std = [float(v) if str(n).endswith((".x", ".y")) else 0.0
-                                                for n, v in zip(names, torch.as_tensor(std).reshape(-1).tolist(), strict=True)]
+            if std is not None and len(names) == len(std):  # the training noise's scale
+                config.environment_state_std = xy_std(names, std)
         self._warned_no_frame_index = False
         self._feature_cache = FrameCache(config.max_cached_frames)  # frame -> frozen vision features
         self._prefix_cache = FrameCache(config.max_cached_frames)  # frame -> whole prefix (frozen connector)
@@ -348,19 +348,9 @@ class SmolMemPolicy(PreTrainedPolicy):
                                "none: evaluate it on a twin with --env.environment_state=layout or live (smolmem eval sets it)")
         env_state = env_state if env_state.dim() == 3 else env_state[:, None]
         if self.training and self.config.environment_state_train_noise:
-            env_state = env_state + self._env_state_offset(env_state)
+            env_state = env_state + perception_like_offset(env_state, self.config.environment_state_std,
+                                                           self.config.environment_state_train_noise)
         enc.env_state = (env_state[:, -1:] if last_only else env_state).flatten(0, 1).to(enc.cognitive.device)
-
-    def _env_state_offset(self, env_state: Tensor) -> Tensor:
-        """One draw per sample (shared by its group's frames) of the training noise on the object's and the
-        goal's (x, y), in the normalised units the batch is in (metres / the dataset's std)."""
-        std = self.config.environment_state_std
-        if std is None or len(std) != env_state.shape[-1]:
-            raise SmolMemError("environment_state_train_noise needs the dataset's observation.environment_state "
-                               "std (kept when the policy is made from a dataset's metadata, as lerobot-train does)")
-        std = torch.tensor(std, device=env_state.device)
-        scale = torch.where(std > 0, self.config.environment_state_train_noise / std.clamp_min(1e-6), 0.0)
-        return torch.randn(env_state.shape[0], 1, env_state.shape[-1], device=env_state.device) * scale
 
     def _frame_index(self, batch: dict[str, Tensor]) -> Tensor | None:
         """Each sample's frame index in its episode: given, or from the timestamp LeRobot's processors keep."""
