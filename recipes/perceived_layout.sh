@@ -4,7 +4,7 @@
 # CNN trained on the twin's own renders, labelled by the simulator; docs/twins.md).
 #
 #   recipes/perceived_layout.sh so101 PickPlace
-#   LAYOUTS=8000 PERCEPTION_STEPS=1500 recipes/perceived_layout.sh so101 PickPlace   # the run in docs/results.md
+#   recipes/perceived_layout.sh so101 PickPlace   # 8000 layouts, 3000 steps: the run in docs/results.md
 #
 # It reuses the upper-bound run's folder (same OUT) when that has run, so both numbers come from one checkpoint:
 # eval/ (told the sim's layout) and eval_perceived/ (told what the perception sees in the first frame).
@@ -12,7 +12,7 @@ set -euo pipefail
 ROBOT=${1:?robot: so101 or so100}
 TASK=${2:?task: PickPlace, CueRecall or Conveyor}
 LAYOUTS=${LAYOUTS:-8000}
-PERCEPTION_STEPS=${PERCEPTION_STEPS:-1500}
+PERCEPTION_STEPS=${PERCEPTION_STEPS:-3000}
 EVAL_EPISODES=${EVAL_EPISODES:-30}
 export N_ACTION_STEPS=${N_ACTION_STEPS:-50}
 export OUT=${OUT:-outputs/recipes/${ROBOT}_${TASK}_state}

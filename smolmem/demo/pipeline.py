@@ -45,7 +45,7 @@ PREFIX_SHARE_S_PER_FRAME = 0.0012  # writing the encoded prefixes, or reading th
 STEP_S = {"smolmem": 0.42, "memory_off": 0.23}  # 1300-step runs of 2026-12-14: 0.414 / 0.223, faster hour 0.374 / 0.173
 PERCEIVED_STEP_S = 0.20  # batch 32, memory off, one frame a sample (2026-12-16)
 PERCEPTION_RENDER_S_PER_LAYOUT = 0.0053
-PERCEPTION_STEP_S = 0.23
+PERCEPTION_STEP_S = 0.13  # batch 32 (2026-12-16)
 WORLD_MODEL_STEP_S = 0.45
 WORLD_MODEL_SLOWDOWN = 1.6
 EVAL_S_PER_EPISODE = {"CueRecall": 1.8, "PickPlace": 2.5}
@@ -88,8 +88,8 @@ class DemoPlan:
     perceived_steps: int = 3000
     perceived_batch_size: int = 32
     perception_layouts: int = 4000
-    perception_steps: int = 700
-    perception_batch_size: int = 64
+    perception_steps: int = 1400
+    perception_batch_size: int = 32
 
     def record_task(self) -> str:
         """RecordConfig's task string: the tasks' turns in the ratio of their episode counts."""
@@ -147,7 +147,7 @@ def plan_for(output: Path, budget_minutes: float | None = None, quick: bool = Fa
     plan.perceived_episodes = max(10, min(250, round(125 * scale ** 0.5)))
     plan.perceived_steps = max(100, round(3000 * scale))
     plan.perception_layouts = max(500, min(8000, round(4000 * scale)))
-    plan.perception_steps = max(100, round(700 * scale))
+    plan.perception_steps = max(100, round(1400 * scale))
     per_step = sum(STEP_S[v] for v in plan.variants) * (WORLD_MODEL_SLOWDOWN if world_model else 1.0)
     fixed = sum(plan.estimate_s().values()) - per_step * plan.steps  # everything but the training steps
     plan.steps = max(50, int((budget_minutes * 60 - fixed) / per_step))

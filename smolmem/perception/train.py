@@ -41,9 +41,11 @@ class PerceptionTrainSpec:
     # seeds far from the datasets' (0, 1, …) and the evaluations' (100000, …), so neither is trained on
     start_seed: int = 1_000_000
     val_seed: int = 2_000_000
-    steps: int = 1500
-    batch_size: int = 64
-    lr: float = 1e-3
+    # batch 32 at a peak lr of 3e-3 fits best for the time (docs/twins.md): 4000 layouts, 1400 steps, 0.61 cm on the
+    # cube against 1.09 cm at batch 64, lr 1e-3, 700 steps, each ~3 min on 2 cores
+    steps: int = 3000
+    batch_size: int = 32
+    lr: float = 3e-3
     cameras: list[str] = field(default_factory=lambda: ["top", "wrist"])
     image_size: int = 128
     seed: int = 0
