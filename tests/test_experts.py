@@ -52,7 +52,7 @@ def test_pick_place_expert_grasps_a_cube_it_locates_a_few_mm_and_degrees_off(rob
     for seed in range(3):
         env.reset(seed=seed)
         expert = PickPlaceExpert(env)
-        heading = expert.grasp_yaw(np.array([*env.episode.extras["cube_xy"], 0.0]), env.episode.extras["cube_yaw"])
+        heading = expert.grasp_heading(env.episode.extras["cube_yaw"])
         # mislead it along the jaws' closing direction, the way that lands a jaw on the cube
         env.episode.extras["cube_xy"] = env.episode.extras["cube_xy"] + shift_mm / 1000 * np.array(
             [np.cos(heading), np.sin(heading)])

@@ -117,11 +117,18 @@ def _wrap(a: float) -> float:
 
 
 class PickPlaceExpert(WaypointExpert):
+    @staticmethod
+    def grasp_heading(cube_yaw: float) -> float:
+        """The jaw heading that grasps the cube: its own yaw (drawn within ±45°), one smooth function of it. Not
+        the heading of the four nearest the natural one (`grasp_yaw`): that jumps by 90° wherever the cube sits
+        45° off the natural heading, and policies imitated the jump as no turn at all (docs/results.md)."""
+        return float(cube_yaw)
+
     def plan(self) -> list[Waypoint]:
         ex = self.env.episode.extras
         cube = np.array([*ex["cube_xy"], CUBE_HALF])
         target = np.array([*ex["target_xy"], 0.0])
-        yaw = self.grasp_yaw(cube, ex["cube_yaw"])
+        yaw = self.grasp_heading(ex["cube_yaw"])
         grasp = self.open_jaw_target(cube, yaw)
         place_yaw = self.natural_yaw(target)
         release_z = 0.06 if ex["use_bowl"] else 0.028
