@@ -8,7 +8,7 @@
 #   EPISODES=125 STEPS=3000 recipes/state_upper_bound.sh so101 PickPlace    # the run in docs/results.md
 #
 # Not a policy for a real arm (it has no such key): it tells how much of a task's failure is perception. PickPlace,
-# 125 demonstrations, 3000 steps: see docs/results.md ("Told the layout"). On a 2-core CPU a batch-32 step takes
+# 125 demonstrations, 3000 steps: 96/100 told (docs/results.md, "The jaw heading"). On a 2-core CPU a batch-32 step takes
 # ~0.25 s, so 3000 steps take ~13 min after a ~5 min prefill; recording 125 episodes takes ~4 min.
 set -euo pipefail
 ROBOT=${1:?robot: so101 or so100}
