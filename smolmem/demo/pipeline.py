@@ -82,7 +82,7 @@ class DemoPlan:
     variants: list[str] = field(default_factory=lambda: list(VARIANTS))
     # PickPlace on pixels alone (the `perceived` variant, --perceived): its own layout-labelled PickPlace
     # demonstrations, a policy told the layout, and the perception that sees it; ~21 more minutes here. Half
-    # the demonstrations and steps got 1/60 told the layout (docs/results.md).
+    # the demonstrations and steps got 1/60 told the layout with the expert's old jaw heading (docs/results.md).
     perceived: bool = False
     perceived_episodes: int = 125
     perceived_steps: int = 3000
