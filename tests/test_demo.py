@@ -26,7 +26,7 @@ def _stages(out: Path) -> dict:
 @pytest.mark.slow
 def test_quick_demo_resumes_after_interruption_and_writes_a_consistent_report(tmp_path):
     out = tmp_path / "demo"
-    cmd = [str(BIN / "smolmem"), "demo", "--quick", "--world-model", "--perceived", "--output", str(out)]
+    cmd = [str(BIN / "smolmem"), "demo", "--quick", "--world-model", "--output", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             preexec_fn=_sigint_as_in_a_terminal)
     deadline = time.time() + 600
@@ -57,7 +57,7 @@ def test_quick_demo_resumes_after_interruption_and_writes_a_consistent_report(tm
     from smolmem.policy.modeling_smolmem import SmolMemPolicy
 
     ds = LeRobotDataset("smolmem/demo_so101", root=out / "dataset")
-    assert ds.meta.total_episodes == 4 and len(ds.meta.tasks) >= 2  # CueRecall and PickPlace instructions
+    assert ds.meta.total_episodes == 3  # CueRecall: PickPlace has its own dataset, told the layout
     on = SmolMemPolicy.from_pretrained(out / "train" / "smolmem" / "checkpoints" / "last" / "pretrained_model")
     off = SmolMemPolicy.from_pretrained(out / "train" / "memory_off" / "checkpoints" / "last" / "pretrained_model")
     assert on.config.use_memory and not off.config.use_memory and on.config.backbone == "nano"
@@ -66,6 +66,7 @@ def test_quick_demo_resumes_after_interruption_and_writes_a_consistent_report(tm
 
     seen = SmolMemPolicy.from_pretrained(out / "train" / "perceived" / "checkpoints" / "last" / "pretrained_model")
     assert seen.config.use_environment_state and seen.config.n_action_steps == 50 and not seen.config.use_memory
+    assert seen.config.environment_state_ignore == ["object.yaw"]  # the perception does not see it
     assert LayoutPerception.load(out / "perception" / "model").config.task == "SO101PickPlace-v0"
     told = LeRobotDataset("smolmem/demo_so101_pick_place", root=out / "dataset_pick_place")
     assert told.meta.total_episodes == 2 and "observation.environment_state" in told.meta.features
@@ -76,7 +77,7 @@ def test_quick_demo_resumes_after_interruption_and_writes_a_consistent_report(tm
         m = re.match(r"\| (\w+) \| (\w+) \| (\d+)/(\d+) \| ([\d.]+) \| ([\d.]+)–([\d.]+) \|", line)
         if m:
             table[(m[1], m[2])] = (int(m[3]), int(m[4]), float(m[5]), float(m[6]), float(m[7]))
-    assert len(table) == 5 == len(results["rows"]) and ("PickPlace", "perceived") in table
+    assert len(table) == 3 == len(results["rows"]) and ("PickPlace", "perceived") in table
     assert any(g["what"] == "PickPlace, perceived" for g in results["goals"])
     for r in results["rows"]:
         k, n, pc, lo, hi = table[(r["task"], r["variant"])]
@@ -109,11 +110,15 @@ def test_budget_scales_the_plan():
 
     default, longer = plan_for(Path("x")), plan_for(Path("x"), budget_minutes=60)
     assert longer.steps > default.steps and longer.eval_episodes >= default.eval_episodes
-    assert sum(plan_for(Path("x"), budget_minutes=25).estimate_s().values()) <= 26 * 60
-    seen = plan_for(Path("x"), perceived=True)
-    assert ("perceived", "PickPlace") in seen.runs() and ("perceived", "PickPlace") not in default.runs()
-    assert sum(seen.estimate_s().values()) > sum(default.estimate_s().values())  # its stages are planned for
-    assert sum(plan_for(Path("x"), budget_minutes=30, perceived=True).estimate_s().values()) <= 31 * 60
+    assert longer.perceived_steps > default.perceived_steps and longer.perception_steps > default.perception_steps
+    assert sum(default.estimate_s().values()) <= 25 * 60  # the issue's limit for the default
+    for minutes in (15, 40):
+        assert abs(sum(plan_for(Path("x"), budget_minutes=minutes).estimate_s().values()) - minutes * 60) <= 60
+    # PickPlace on pixels by default; --no-perceived learns it from the images beside CueRecall instead
+    images = plan_for(Path("x"), perceived=False)
+    assert default.runs() == [("smolmem", "CueRecall"), ("memory_off", "CueRecall"), ("perceived", "PickPlace")]
+    assert ("smolmem", "PickPlace") in images.runs() and ("perceived", "PickPlace") not in images.runs()
+    assert images.record_task() == "CueRecall:3,PickPlace:1" and default.record_task() == "CueRecall:1"
     with pytest.raises(SmolMemError, match="too short"):
         plan_for(Path("x"), budget_minutes=2)
 
@@ -128,3 +133,18 @@ def test_demo_steps_option_sets_the_plan_and_rejects_nonsense(tmp_path, capsys, 
     assert seen["steps"] == 1500
     assert main(["demo", "--steps", "0", "--output", str(tmp_path / "b")]) == 2
     assert "--steps must be at least 1" in capsys.readouterr().err
+
+
+def test_a_failing_background_recording_says_what_failed_and_how_to_resume(tmp_path):
+    """The PickPlace dataset records in a second process beside the CueRecall one: its failure must reach the
+    user as one clear message, not a child's traceback."""
+    from smolmem.demo.pipeline import BackgroundRecording
+    from smolmem.errors import SmolMemError
+    from smolmem.sim.record import RecordConfig
+
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    cfg = RecordConfig(repo_id="t/x", root=blocker / "dataset", task="PickPlace", episodes=1, environment_state="layout")
+    recording = BackgroundRecording(cfg, "recording")
+    with pytest.raises(SmolMemError, match=r"recording the PickPlace demonstrations .* failed .*cannot write.*re-run"):
+        recording.wait()

@@ -145,6 +145,40 @@ def test_training_noise_offsets_the_told_positions_per_sample_in_metres_and_neve
         bare._attach_env_state(enc, {OBS_ENV_STATE: told})
 
 
+def test_an_ignored_told_value_does_not_change_the_actions_in_training_or_at_inference(tmp_path):
+    """--policy.environment_state_ignore=["object.yaw"]: the demo's PickPlace policy never reads the yaw its
+    perception cannot see, so told and perceived layouts differ only where the perception errs."""
+    from smolmem.policy.modeling_smolmem import SmolMemPolicy
+
+    torch.manual_seed(0)
+    policy = SmolMemPolicy(env_state_config(use_environment_state=True, environment_state_ignore=["object.yaw"]))
+    yaw = ENVIRONMENT_STATE_NAMES.index("object.yaw")
+    told = torch.randn(4, 1, 6)
+    turned = told.clone()
+    turned[..., yaw] += 3.0
+    moved = told.clone()
+    moved[..., 0] += 3.0
+    from types import SimpleNamespace
+
+    enc = SimpleNamespace(cognitive=torch.zeros(1), env_state=None)
+    policy.train()
+    policy._attach_env_state(enc, {OBS_ENV_STATE: turned})
+    assert enc.env_state[:, yaw].abs().max() == 0  # held at the dataset's mean
+    policy.save_pretrained(tmp_path / "p")
+    loaded = SmolMemPolicy.from_pretrained(tmp_path / "p").eval()
+    assert loaded.config.environment_state_ignore == ["object.yaw"]
+    frame, noise = frame_batch(1), torch.randn(1, 10, 6)
+
+    def chunk(state):
+        loaded.reset()
+        return loaded.predict_action_chunk({**frame, OBS_ENV_STATE: state[:1, 0]}, noise=noise)
+
+    torch.testing.assert_close(chunk(told), chunk(turned))
+    assert (chunk(told) - chunk(moved)).abs().max() > 1e-4  # the rest is still read
+    with pytest.raises(SmolMemError, match="unknown"):
+        SmolMemPolicy(env_state_config(use_environment_state=True, environment_state_ignore=["object.roll"]))
+
+
 def test_asking_for_the_state_without_it_in_the_dataset_is_a_clear_error():
     from smolmem.policy.modeling_smolmem import SmolMemPolicy
 

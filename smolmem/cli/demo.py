@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import datetime as dt
 from pathlib import Path
 
@@ -9,23 +10,24 @@ from pathlib import Path
 def add_parser(sub) -> None:
     p = sub.add_parser("demo", help="record -> train (memory on/off) -> evaluate -> report, on a CPU",
                        description="Records scripted CueRecall and PickPlace demonstrations in the SO-101 twin, "
-                                   "trains the nano SmolMem policy with memory on and off under the same budget, "
-                                   "evaluates both on held-out seeds and writes report.md with plots, videos and a "
-                                   "Rerun recording. With --perceived, PickPlace also runs on pixels through a "
-                                   "layout perception: a PickPlace policy told where the cube and the goal are, "
-                                   "and a small CNN, trained on the twin's renders, that sees it. Re-running the "
-                                   "same command resumes an interrupted demo.")
+                                   "trains the nano SmolMem policy with memory on and off under the same budget "
+                                   "on CueRecall, and for PickPlace a SmolMem policy told where the cube and the "
+                                   "goal are, with a small CNN, trained on the twin's renders, that sees it from "
+                                   "the cameras. Evaluates them on held-out seeds and writes report.md with plots, "
+                                   "videos and a Rerun recording. Re-running the same command resumes an "
+                                   "interrupted demo.")
     p.add_argument("--output", type=Path, default=None,
                    help="output folder (default outputs/demo/<date>; an existing demo folder is resumed)")
     p.add_argument("--quick", action="store_true", help="a few-minute smoke run (tiny data and training)")
     p.add_argument("--budget-minutes", type=float, default=None,
                    help="scale data, training and evaluation to about this many minutes (default plan: ~25)")
     p.add_argument("--steps", type=int, default=None,
-                   help="training steps per variant, keeping the default data (default 1300, ~23 min; "
-                        "docs/results.md has the success at other step counts)")
-    p.add_argument("--perceived", action="store_true",
-                   help="also PickPlace on pixels: a PickPlace policy told the layout, evaluated on what a layout "
-                        "perception (trained on the twin's renders) sees; ~21 more minutes, >= 70%% in our runs")
+                   help="training steps of the memory-on and memory-off policies, keeping the default data "
+                        "(default 1000, or 1300 with --no-perceived; docs/results.md has other step counts)")
+    p.add_argument("--perceived", action=argparse.BooleanOptionalAction, default=True,
+                   help="PickPlace on pixels through the layout perception (default). --no-perceived: the "
+                        "memory-on and memory-off policies learn PickPlace from the images beside CueRecall "
+                        "instead, and get 0%% on it (docs/results.md)")
     p.add_argument("--world-model", action="store_true",
                    help="also train the world model and use its imagination (~60%% slower policy steps on a CPU)")
     p.set_defaults(func=cmd_demo)

@@ -14,8 +14,11 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import shutil
+import signal
 import tempfile
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -37,12 +40,13 @@ PREFIX_CACHE = "prefix_cache"  # removed once every variant is trained
 # Seconds measured on the reference machine (2 cores, nothing else running; the machine's speed varies by
 # ~10%), for the plan and its estimates. The first training run encodes every frame's frozen prefix before
 # its steps and saves it (smolmem.training.prefill); the others read it back.
-RECORD_S_PER_EPISODE = {"CueRecall": 1.5, "PickPlace": 1.9}
+RECORD_S_PER_EPISODE = {"CueRecall": 1.2, "PickPlace": 1.6}  # 2026-12-16: 1.05 / 1.5
 FRAMES_PER_EPISODE = {"CueRecall": 114, "PickPlace": 141}
+RECORD_TWO_AT_ONCE = 1.6  # two datasets recorded in two processes: one keeps ~1.2 of the 2 cores busy
 TRAIN_START_S = 20
 PREFILL_S_PER_FRAME = 0.013
 PREFIX_SHARE_S_PER_FRAME = 0.0012  # writing the encoded prefixes, or reading them back
-STEP_S = {"smolmem": 0.42, "memory_off": 0.23}  # 1300-step runs of 2026-12-14: 0.414 / 0.223, faster hour 0.374 / 0.173
+STEP_S = {"smolmem": 0.39, "memory_off": 0.20}  # 1300-step runs: 0.414 / 0.223 and 0.374 / 0.173 (12-14), 0.356 / 0.170 (12-16)
 PERCEIVED_STEP_S = 0.20  # batch 32, memory off, one frame a sample (2026-12-16)
 PERCEPTION_RENDER_S_PER_LAYOUT = 0.0053
 PERCEPTION_STEP_S = 0.13  # batch 32 (2026-12-16)
@@ -60,13 +64,17 @@ class DemoPlan:
     """How much the demo does; `plan_for` sizes it to a time budget."""
 
     output: Path
-    tasks: tuple[str, ...] = ("CueRecall", "PickPlace")
+    # The tasks the memory-on and memory-off policies train and are evaluated on. PickPlace joins them only
+    # without `perceived`: from the images alone it stays at 0% in every run (docs/results.md).
+    tasks: tuple[str, ...] = ("CueRecall",)
     # CueRecall gets three times PickPlace's demonstrations, recorded cue-cycled: each layout once per spot
     # (25 layouts x K=3 cues), so that only the cue tells the target. With 30 layouts drawn at random the
     # policy fits them by memorising layouts, and memory on and off both stay near chance (docs/results.md).
     episodes: dict[str, int] = field(default_factory=lambda: {"CueRecall": 75, "PickPlace": 25})
     cue_cycle: bool = True
-    steps: int = 1300  # 18.5-22.5 min here, ~25 in an hour 10% slower than the slower (docs/results.md)
+    # CueRecall alone: 1000 steps show it about as many CueRecall samples as 1300 did with PickPlace's 30% of
+    # the frames beside it (docs/results.md)
+    steps: int = 1000
     # The world model's imagination made policy training ~60% slower on a 2-core CPU (Conveyor: 13.4 against
     # 8.5 min, measured before its tokens were cached with the prefix), which does not fit the default 25
     # minutes: on with --world-model.
@@ -80,13 +88,14 @@ class DemoPlan:
     budget_minutes: float | None = None
     quick: bool = False
     variants: list[str] = field(default_factory=lambda: list(VARIANTS))
-    # PickPlace on pixels alone (the `perceived` variant, --perceived): its own layout-labelled PickPlace
-    # demonstrations, a policy told the layout, and the perception that sees it; ~21 more minutes here. Half
-    # the demonstrations and steps got 1/60 told the layout with the expert's old jaw heading (docs/results.md).
-    perceived: bool = False
+    # PickPlace on pixels (the `perceived` variant): its own layout-labelled PickPlace demonstrations, a policy
+    # told the layout (not its yaw, which the perception does not see), and the perception that sees it.
+    perceived: bool = True
     perceived_episodes: int = 125
-    perceived_steps: int = 3000
+    perceived_steps: int = 1500
     perceived_batch_size: int = 32
+    perceived_ignore: list[str] = field(default_factory=lambda: ["object.yaw"])
+    perceived_prefix_every: int = 2  # the prefill encodes every other frame; the one between reuses it (33 ms)
     perception_layouts: int = 4000
     perception_steps: int = 1400
     perception_batch_size: int = 32
@@ -107,11 +116,11 @@ class DemoPlan:
         perceived = {}
         if self.perceived:
             n = self.perceived_episodes
-            record += RECORD_S_PER_EPISODE["PickPlace"] * n
+            record = (record + RECORD_S_PER_EPISODE["PickPlace"] * n) / RECORD_TWO_AT_ONCE
             perceived = {"perception": PERCEPTION_RENDER_S_PER_LAYOUT * self.perception_layouts
                          + PERCEPTION_STEP_S * self.perception_steps,
                          f"train {PERCEIVED}": TRAIN_START_S + PREFILL_S_PER_FRAME * FRAMES_PER_EPISODE["PickPlace"] * n
-                         + PERCEIVED_STEP_S * self.perceived_steps}
+                         / self.perceived_prefix_every + PERCEIVED_STEP_S * self.perceived_steps}
             evals += EVAL_S_PER_EPISODE["PickPlace"] * self.eval_episodes
         return {"record": record, "world_model": wm, **{f"train {v}": s * factor for v, s in train.items()},
                 **perceived, "evaluate": evals / max(1, self.eval_workers), "overhead": OVERHEAD_S}
@@ -123,35 +132,99 @@ class DemoPlan:
 
 
 def plan_for(output: Path, budget_minutes: float | None = None, quick: bool = False,
-             world_model: bool = False, perceived: bool = False) -> DemoPlan:
-    """The default plan (~25 min here, ~45 with `perceived`), a few-minute smoke run (`quick`), or one scaled to
-    a budget."""
+             world_model: bool = False, perceived: bool = True) -> DemoPlan:
+    """The default plan (~25 min here), a few-minute smoke run (`quick`), or one scaled to a budget. Without
+    `perceived`, PickPlace is learned from images by the memory-on and memory-off policies, beside CueRecall."""
+    tasks = ("CueRecall",) if perceived else ("CueRecall", "PickPlace")
     if quick:
-        return DemoPlan(output=output, episodes={"CueRecall": 3, "PickPlace": 1}, steps=8, world_model=world_model,
-                        world_model_steps=4,
-                        batch_size=2, eval_episodes=2, eval_workers=2, quick=True, perceived_episodes=2,
-                        perceived_steps=4, perceived_batch_size=4, perception_layouts=24, perception_steps=3,
-                        perception_batch_size=8, perceived=perceived)
-    plan = DemoPlan(output=output, world_model=world_model, perceived=perceived)
+        return DemoPlan(output=output, tasks=tasks, episodes={"CueRecall": 3, "PickPlace": 1}, steps=8,
+                        world_model=world_model, world_model_steps=4, batch_size=2, eval_episodes=2, eval_workers=2,
+                        quick=True, perceived_episodes=2, perceived_steps=4, perceived_batch_size=4,
+                        perception_layouts=24, perception_steps=3, perception_batch_size=8, perceived=perceived)
+    plan = DemoPlan(output=output, tasks=tasks, world_model=world_model, perceived=perceived,
+                    steps=DemoPlan.steps if perceived else 1300)  # images-only: CueRecall shares the steps
     if budget_minutes is None:
         return plan
     if budget_minutes < 5:
         raise SmolMemError(f"--budget-minutes {budget_minutes:g} is too short for a real run: use at least 5, "
                            "or --quick for a smoke test")
-    default_minutes = sum(plan.estimate_s().values()) / 60 if perceived else 25
-    scale = budget_minutes / default_minutes
+    scale = budget_minutes * 60 / sum(plan.estimate_s().values())
     plan.budget_minutes = budget_minutes
     layouts = max(4, min(100, round(25 * scale ** 0.5)))
     plan.episodes = {"CueRecall": 3 * layouts, "PickPlace": layouts}
     plan.eval_episodes = max(10, min(100, round(30 * scale ** 0.5)))
-    plan.perceived_episodes = max(10, min(250, round(125 * scale ** 0.5)))
-    plan.perceived_steps = max(100, round(3000 * scale))
-    plan.perception_layouts = max(500, min(8000, round(4000 * scale)))
-    plan.perception_steps = max(100, round(1400 * scale))
+    plan.perceived_episodes = max(10, min(250, round(plan.perceived_episodes * scale ** 0.5)))
+    plan.perceived_steps = max(100, round(plan.perceived_steps * scale))
+    plan.perception_layouts = max(500, min(8000, round(plan.perception_layouts * scale)))
+    plan.perception_steps = max(100, round(plan.perception_steps * scale))
     per_step = sum(STEP_S[v] for v in plan.variants) * (WORLD_MODEL_SLOWDOWN if world_model else 1.0)
     fixed = sum(plan.estimate_s().values()) - per_step * plan.steps  # everything but the training steps
     plan.steps = max(50, int((budget_minutes * 60 - fixed) / per_step))
     return plan
+
+
+def _record_child(cfg, done, errors) -> None:
+    """A spawned process's recording; its progress goes to `done`, a failure's message to `errors`."""
+    from smolmem.sim.record import record_dataset
+
+    def progress(n: int, _total: int, _kept: bool) -> None:
+        done.value = n
+
+    try:
+        record_dataset(cfg, progress=progress)
+    except KeyboardInterrupt:  # the parent stopped it, or Ctrl-C: every finished episode is kept
+        raise SystemExit(130) from None
+    except Exception as err:  # noqa: BLE001 - the parent reports it
+        errors.put(f"{type(err).__name__}: {err}")
+        raise SystemExit(1) from None
+
+
+class BackgroundRecording:
+    """A dataset recorded in a second process, with a progress bar the parent updates."""
+
+    def __init__(self, cfg, desc: str):
+        import multiprocessing as mp
+
+        from tqdm import tqdm
+
+        ctx = mp.get_context("spawn")  # a fresh interpreter: MuJoCo's GL context and torch threads are its own
+        self.root = Path(cfg.root)
+        self.done, self.errors = ctx.Value("i", 0), ctx.Queue()
+        self.bar = tqdm(total=cfg.episodes, desc=desc, unit="ep", position=1)
+        self.process = ctx.Process(target=_record_child, args=(cfg, self.done, self.errors), daemon=True)
+        self.process.start()
+        self._watch = threading.Thread(target=self._follow, daemon=True)
+        self._watch.start()
+
+    def _follow(self) -> None:
+        while self.process.is_alive():
+            self.process.join(timeout=1.0)
+            self.bar.update(self.done.value - self.bar.n)
+
+    def wait(self) -> None:
+        self.process.join()
+        self._watch.join()
+        self.bar.update(self.done.value - self.bar.n)
+        self.bar.close()
+        if self.process.exitcode != 0:
+            why = self.errors.get() if not self.errors.empty() else f"exit code {self.process.exitcode}"
+            raise SmolMemError(f"recording the PickPlace demonstrations into {self.root} failed ({why}); re-run "
+                               "the same command to resume it")
+
+    def stop(self) -> None:
+        """Interrupt it as Ctrl-C would: the episodes it finished are kept for a resume."""
+        if self.process.is_alive():
+            os.kill(self.process.pid, signal.SIGINT)
+        self.process.join(timeout=60)
+        if self.process.is_alive():
+            self.process.terminate()
+            self.process.join()
+        self._watch.join()
+        self.bar.close()
+
+    def totals(self) -> dict:
+        info = json.loads((self.root / "meta" / "info.json").read_text())
+        return {"episodes": info["total_episodes"], "frames": info["total_frames"]}
 
 
 class Demo:
@@ -196,44 +269,47 @@ class Demo:
         self.state.setdefault("plan", self._plan_dict())
 
     # ------------------------------------------------------------------ stages
-    def record(self) -> None:
+    def record(self) -> BackgroundRecording | None:
+        """The CueRecall dataset here and, when `perceived`, the PickPlace one in a second process at the same
+        time (one recording keeps only ~1.2 of the two cores busy). The second may still be recording when this
+        returns: the memory policies' training starts beside it, and `finish_recording` waits for it."""
         from tqdm import tqdm
 
         from smolmem.sim.record import RecordConfig, record_dataset
 
-        if self.done("record"):
-            return
-        root = self.out / "dataset"
-        total = sum(self.plan.episodes[t] for t in self.plan.tasks)
-        bar = tqdm(total=total, desc="1/4 recording " + "+".join(self.plan.tasks), unit="ep")
-        cfg = RecordConfig(repo_id=REPO_ID, root=root, task=self.plan.record_task(), episodes=total,
-                           cue_cycle=self.plan.cue_cycle, resume=(root / "meta" / "info.json").is_file())
-        try:
-            ds = record_dataset(cfg, progress=lambda done, _t, _k: bar.update(done - bar.n))
-        finally:
-            bar.close()
-        self._mark("record", {"root": str(root), "episodes": ds.meta.total_episodes, "frames": ds.meta.total_frames,
-                              "seconds": bar.format_dict["elapsed"]})
+        other = self._start_record_perceived() if self.plan.perceived and not self.done("record_perceived") else None
+        if not self.done("record"):
+            root = self.out / "dataset"
+            total = sum(self.plan.episodes[t] for t in self.plan.tasks)
+            bar = tqdm(total=total, desc="1/4 recording " + "+".join(self.plan.tasks), unit="ep")
+            cfg = RecordConfig(repo_id=REPO_ID, root=root, task=self.plan.record_task(), episodes=total,
+                               cue_cycle=self.plan.cue_cycle, resume=(root / "meta" / "info.json").is_file())
+            try:
+                ds = record_dataset(cfg, progress=lambda done, _t, _k: bar.update(done - bar.n))
+            except BaseException:
+                if other is not None:
+                    other.stop()
+                raise
+            finally:
+                bar.close()
+            self._mark("record", {"root": str(root), "episodes": ds.meta.total_episodes,
+                                  "frames": ds.meta.total_frames, "seconds": bar.format_dict["elapsed"]})
+        return other
 
-    def record_perceived(self) -> None:
+    def finish_recording(self, other: BackgroundRecording | None) -> None:
+        if other is not None:
+            other.wait()
+            self._mark("record_perceived", {"root": str(other.root), **other.totals(),
+                                            "seconds": other.bar.format_dict["elapsed"]})
+
+    def _start_record_perceived(self) -> BackgroundRecording:
         """PickPlace demonstrations labelled with the first frame's layout (observation.environment_state)."""
-        from tqdm import tqdm
+        from smolmem.sim.record import RecordConfig
 
-        from smolmem.sim.record import RecordConfig, record_dataset
-
-        if self.done("record_perceived"):
-            return
         root = self.out / "dataset_pick_place"
-        n = self.plan.perceived_episodes
-        bar = tqdm(total=n, desc="1/4 recording PickPlace told the layout", unit="ep")
-        cfg = RecordConfig(repo_id=PERCEIVED_REPO_ID, root=root, task="PickPlace", episodes=n,
+        cfg = RecordConfig(repo_id=PERCEIVED_REPO_ID, root=root, task="PickPlace", episodes=self.plan.perceived_episodes,
                            environment_state="layout", resume=(root / "meta" / "info.json").is_file())
-        try:
-            ds = record_dataset(cfg, progress=lambda done, _t, _k: bar.update(done - bar.n))
-        finally:
-            bar.close()
-        self._mark("record_perceived", {"root": str(root), "episodes": ds.meta.total_episodes,
-                                        "frames": ds.meta.total_frames, "seconds": bar.format_dict["elapsed"]})
+        return BackgroundRecording(cfg, "1/4 recording PickPlace told the layout")
 
     def train_perception(self) -> Path:
         """The layout perception: a small CNN trained on the twin's rendered first frames, labelled by the sim."""
@@ -269,7 +345,9 @@ class Demo:
         args = [*self._train_args(steps, PERCEIVED_REPO_ID, "dataset_pick_place"), "--policy.use_memory=false",
                 "--policy.use_world_model=false", "--policy.use_environment_state=true", "--policy.spatial_keypoints=8",
                 # the whole 50-action chunk: it grasps more often than 25 (docs/results.md)
-                "--policy.n_action_steps=50", f"--batch_size={p.perceived_batch_size}"]
+                "--policy.n_action_steps=50", f"--batch_size={p.perceived_batch_size}",
+                f"--policy.environment_state_ignore={json.dumps(p.perceived_ignore)}",
+                f"--policy.prefix_cache_every={p.perceived_prefix_every}"]
         run_lerobot_train(args, run, log=run.parent / f"{PERCEIVED}.log",
                           progress=self._bar(f"3/4 training {PERCEIVED} (PickPlace told the layout)", steps),
                           note=lambda text: self._active.set_postfix_str(text))
@@ -368,12 +446,16 @@ class Demo:
         est = self.plan.estimate_s()
         self.say(f"smolmem demo -> {self.out}  (estimated {sum(est.values()) / 60:.0f} min on a 2-core CPU: "
                  + ", ".join(f"{k} {v / 60:.1f}" for k, v in est.items()) + " min)")
-        self.record()
-        if self.plan.perceived:
-            self.record_perceived()
-        world_model = self.train_world_model() if self.plan.world_model else None
-        for variant in self.plan.variants:
-            self.train(variant, world_model)
+        recording = self.record()
+        try:
+            world_model = self.train_world_model() if self.plan.world_model else None
+            for variant in self.plan.variants:
+                self.train(variant, world_model)
+        except BaseException:
+            if recording is not None:
+                recording.stop()
+            raise
+        self.finish_recording(recording)
         shutil.rmtree(self.out / PREFIX_CACHE, ignore_errors=True)
         perception = None
         if self.plan.perceived:

@@ -83,6 +83,8 @@ def demonstrations(plan) -> str:
         n = plan.episodes[task]
         cycled = f" ({n // CUE_SPOTS} layouts × {CUE_SPOTS} cues)" if task == "CueRecall" and plan.cue_cycle else ""
         parts.append(f"{n} {task}{cycled}")
+    if plan.perceived:
+        parts.append(f"{plan.perceived_episodes} PickPlace told the layout")
     return " + ".join(parts) + " demonstrations"
 
 
@@ -105,7 +107,8 @@ def write_report(out: Path, state: dict, plan) -> Path:
 
     lines = ["# smolmem demo report", "",
              f"Hardware: {results['hardware']}. Plan: {demonstrations(plan)}, "
-             f"{plan.steps} training steps per variant (batch {plan.batch_size}, memory groups of {plan.group_size}), "
+             f"{plan.steps} training steps per memory variant (batch {plan.batch_size}, memory groups of "
+             f"{plan.group_size})" + (f", {plan.perceived_steps} for `perceived`" if plan.perceived else "") + ", "
              f"{plan.eval_episodes} evaluation episodes per task on held-out seeds"
              + (" — **quick smoke run, numbers mean nothing**" if plan.quick else "") + ".", "",
              "## Success on held-out seeds", "",
@@ -117,10 +120,13 @@ def write_report(out: Path, state: dict, plan) -> Path:
     lines += ["", f"Chance on CueRecall (K = {CUE_SPOTS}) is {100 / CUE_SPOTS:.1f}%."]
     if results.get("perception"):
         err = results["perception"]["held_out"]
+        ignored = ", ".join(plan.perceived_ignore) or "nothing"
         lines += ["", "`perceived`: a PickPlace-only policy (memory off) told the layout, which it reads from the "
                   "layout perception: a small CNN that sees the first frame's cameras and instruction, trained on "
                   f"{results['perception']['layouts']} rendered layouts. Its held-out error: the named cube "
-                  f"{err['object_xy_cm']:.2f} cm, the goal {err['goal_xy_cm']:.2f} cm (RMS, in the table plane)."]
+                  f"{err['object_xy_cm']:.2f} cm, the goal {err['goal_xy_cm']:.2f} cm (RMS, in the table plane). "
+                  f"The policy ignores the told {ignored}, which the perception does not see; it reads that "
+                  "from the images."]
     lines += ["", "## Goals", "",
               "| what | measured | goal | met |", "|---|---|---|---|"]
     for g in results["goals"]:

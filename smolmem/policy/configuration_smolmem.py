@@ -76,6 +76,10 @@ class SmolMemConfig(PreTrainedConfig):
     # sample, as a perception's error would, so that a policy told the layout learns to bear one (0: off).
     environment_state_train_noise: float = 0.0
     environment_state_std: list[float] | None = None  # the dataset's std of its (x, y) values, 0 for the others
+    # Told values the policy never reads (held at the dataset's mean in training and at inference), e.g.
+    # ["object.yaw"]: the layout perception does not see the cube's yaw, so a policy that learned to rely on
+    # the told one fails through it (docs/results.md).
+    environment_state_ignore: list[str] = field(default_factory=list)
     num_steps: int = 10  # Euler steps at inference
     time_beta_alpha: float = 1.5
     time_beta_beta: float = 1.0
@@ -203,6 +207,10 @@ class SmolMemConfig(PreTrainedConfig):
             raise ValueError("SmolMem needs an 'action' feature")
         if self.environment_state_train_noise < 0:
             raise ValueError("environment_state_train_noise is a standard deviation in metres (>= 0)")
+        if self.environment_state_ignore:
+            from smolmem.policy.env_state_noise import ignored_dims
+
+            ignored_dims(self.environment_state_ignore)  # names it does not know fail here, before training
         if self.use_environment_state and self.env_state_feature is None:
             raise ValueError("--policy.use_environment_state=true needs observation.environment_state in the dataset: "
                              "record the twin with `smolmem sim record --environment-state`")

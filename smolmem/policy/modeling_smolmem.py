@@ -26,7 +26,7 @@ from torch import Tensor, nn
 from smolmem.errors import SmolMemError
 from smolmem.policy.backbone import TOKENS_PER_FRAME, Backbone, NanoBackbone, PrefixEncoding, TinyBackbone
 from smolmem.policy.configuration_smolmem import CHECKPOINT_FORMAT, SmolMemConfig
-from smolmem.policy.env_state_noise import perception_like_offset, xy_std
+from smolmem.policy.env_state_noise import hold_ignored, ignored_dims, perception_like_offset, xy_std
 from smolmem.policy.expert import ActionExpert, ExpertShape
 from smolmem.policy.frame_cache import FrameCache, frame_keys, pack_prefix, unpack_prefix
 from smolmem.policy.memory import BankState, MemoryStream, append_and_consolidate
@@ -350,6 +350,7 @@ class SmolMemPolicy(PreTrainedPolicy):
         if self.training and self.config.environment_state_train_noise:
             env_state = env_state + perception_like_offset(env_state, self.config.environment_state_std,
                                                            self.config.environment_state_train_noise)
+        env_state = hold_ignored(env_state, ignored_dims(self.config.environment_state_ignore))
         enc.env_state = (env_state[:, -1:] if last_only else env_state).flatten(0, 1).to(enc.cognitive.device)
 
     def _frame_index(self, batch: dict[str, Tensor]) -> Tensor | None:
