@@ -42,17 +42,20 @@ PREFIX_CACHE = "prefix_cache"  # removed once every variant is trained
 # its steps and saves it (smolmem.training.prefill); the others read it back.
 RECORD_S_PER_EPISODE = {"CueRecall": 1.2, "PickPlace": 1.6}  # 2026-12-16: 1.05 / 1.5
 FRAMES_PER_EPISODE = {"CueRecall": 114, "PickPlace": 141}
-RECORD_TWO_AT_ONCE = 1.6  # two datasets recorded in two processes: one keeps ~1.2 of the 2 cores busy
+# Two datasets recorded in two processes (one keeps ~1.2 of the 2 cores busy): each at ~1.3x its time alone
+# (2026-12-16: 75 CueRecall in 109 s, 125 PickPlace in 206 s); beside a training run, ~0.4 of its time is added
+RECORD_BESIDE_ANOTHER = 1.3
+RECORD_BESIDE_TRAINING = 0.4
 TRAIN_START_S = 20
 PREFILL_S_PER_FRAME = 0.013
 PREFIX_SHARE_S_PER_FRAME = 0.0012  # writing the encoded prefixes, or reading them back
-STEP_S = {"smolmem": 0.39, "memory_off": 0.20}  # 1300-step runs: 0.414 / 0.223 and 0.374 / 0.173 (12-14), 0.356 / 0.170 (12-16)
+STEP_S = {"smolmem": 0.37, "memory_off": 0.17}  # 1300-step runs: 0.414 / 0.223 and 0.374 / 0.173 (12-14), 0.356 / 0.170 (12-16)
 PERCEIVED_STEP_S = 0.20  # batch 32, memory off, one frame a sample (2026-12-16)
 PERCEPTION_RENDER_S_PER_LAYOUT = 0.0053
 PERCEPTION_STEP_S = 0.13  # batch 32 (2026-12-16)
 WORLD_MODEL_STEP_S = 0.45
 WORLD_MODEL_SLOWDOWN = 1.6
-EVAL_S_PER_EPISODE = {"CueRecall": 1.8, "PickPlace": 2.5}
+EVAL_S_PER_EPISODE = {"CueRecall": 1.6, "PickPlace": 1.8}  # per worker; 2026-12-16: 30 in 22-24 s with 2
 OVERHEAD_S = 20  # report, plots, video concatenation
 
 BASE_ARGS = ["--policy.type=smolmem", "--policy.device=cpu", "--policy.push_to_hub=false"]
@@ -72,9 +75,9 @@ class DemoPlan:
     # policy fits them by memorising layouts, and memory on and off both stay near chance (docs/results.md).
     episodes: dict[str, int] = field(default_factory=lambda: {"CueRecall": 75, "PickPlace": 25})
     cue_cycle: bool = True
-    # CueRecall alone: 1000 steps show it about as many CueRecall samples as 1300 did with PickPlace's 30% of
-    # the frames beside it (docs/results.md)
-    steps: int = 1000
+    # CueRecall alone: 800 steps show it about as many CueRecall samples as 1100 beside PickPlace's 30% of the
+    # frames; 1000 got 90 of 100 held-out seeds (docs/results.md)
+    steps: int = 800
     # The world model's imagination made policy training ~60% slower on a 2-core CPU (Conveyor: 13.4 against
     # 8.5 min, measured before its tokens were cached with the prefix), which does not fit the default 25
     # minutes: on with --world-model.
@@ -91,8 +94,8 @@ class DemoPlan:
     # PickPlace on pixels (the `perceived` variant): its own layout-labelled PickPlace demonstrations, a policy
     # told the layout (not its yaw, which the perception does not see), and the perception that sees it.
     perceived: bool = True
-    perceived_episodes: int = 125
-    perceived_steps: int = 1500
+    perceived_episodes: int = 100
+    perceived_steps: int = 1600
     perceived_batch_size: int = 32
     perceived_ignore: list[str] = field(default_factory=lambda: ["object.yaw"])
     perceived_prefix_every: int = 2  # the prefill encodes every other frame; the one between reuses it (33 ms)
@@ -116,7 +119,11 @@ class DemoPlan:
         perceived = {}
         if self.perceived:
             n = self.perceived_episodes
-            record = (record + RECORD_S_PER_EPISODE["PickPlace"] * n) / RECORD_TWO_AT_ONCE
+            # the CueRecall recording is slowed by the PickPlace one beside it; what the PickPlace one still
+            # has to do after it, it does beside the first training run, which it slows by less
+            record *= RECORD_BESIDE_ANOTHER
+            rest = RECORD_S_PER_EPISODE["PickPlace"] * RECORD_BESIDE_ANOTHER * n - record
+            record += RECORD_BESIDE_TRAINING * max(0.0, rest)
             perceived = {"perception": PERCEPTION_RENDER_S_PER_LAYOUT * self.perception_layouts
                          + PERCEPTION_STEP_S * self.perception_steps,
                          f"train {PERCEIVED}": TRAIN_START_S + PREFILL_S_PER_FRAME * FRAMES_PER_EPISODE["PickPlace"] * n
