@@ -1,8 +1,10 @@
 """The main job: record SO-101 twin demonstrations, train SmolMem with and without memory, evaluate, report.
 
-With `perceived`, PickPlace also gets the route that works on pixels: a PickPlace-only policy that reads the
-layout (where the named cube and the goal are), and a small perception, trained on the twin's renders, that
-tells it the layout from the first frame's cameras and instruction (docs/results.md, "The grasp").
+CueRecall is learned from the images by the memory-on and memory-off policies. PickPlace runs on pixels by the
+route that works on this machine (`perceived`): a PickPlace-only policy that reads the layout (where the named
+cube and the goal are), and a small perception, trained on the twin's renders, that tells it the layout from
+the first frame's cameras and instruction (docs/results.md). Without it, the two policies learn PickPlace
+from the images beside CueRecall and get 0% on it.
 
 Every stage writes its outputs under one folder and is marked done in `demo_state.json` only when it
 finished, so re-running the same command continues where it stopped: recording resumes its dataset,
@@ -199,6 +201,8 @@ class BackgroundRecording:
         self.done, self.errors = ctx.Value("i", 0), ctx.Queue()
         self.bar = tqdm(total=cfg.episodes, desc=desc, unit="ep", position=1)
         self.process = ctx.Process(target=_record_child, args=(cfg, self.done, self.errors), daemon=True)
+        self.started = time.perf_counter()
+        self.seconds: float | None = None  # how long it recorded, once it has ended
         self.process.start()
         self._watch = threading.Thread(target=self._follow, daemon=True)
         self._watch.start()
@@ -207,12 +211,12 @@ class BackgroundRecording:
         while self.process.is_alive():
             self.process.join(timeout=1.0)
             self.bar.update(self.done.value - self.bar.n)
+        self.seconds = time.perf_counter() - self.started
+        self.bar.close()
 
     def wait(self) -> None:
         self.process.join()
-        self._watch.join()
-        self.bar.update(self.done.value - self.bar.n)
-        self.bar.close()
+        self._watch.join()  # it updates and closes the bar
         if self.process.exitcode != 0:
             why = self.errors.get() if not self.errors.empty() else f"exit code {self.process.exitcode}"
             raise SmolMemError(f"recording the PickPlace demonstrations into {self.root} failed ({why}); re-run "
@@ -306,8 +310,7 @@ class Demo:
     def finish_recording(self, other: BackgroundRecording | None) -> None:
         if other is not None:
             other.wait()
-            self._mark("record_perceived", {"root": str(other.root), **other.totals(),
-                                            "seconds": other.bar.format_dict["elapsed"]})
+            self._mark("record_perceived", {"root": str(other.root), **other.totals(), "seconds": other.seconds})
 
     def _start_record_perceived(self) -> BackgroundRecording:
         """PickPlace demonstrations labelled with the first frame's layout (observation.environment_state)."""
