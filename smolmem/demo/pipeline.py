@@ -189,7 +189,8 @@ def _record_child(cfg, done, errors) -> None:
 
 
 class BackgroundRecording:
-    """A dataset recorded in a second process, with a progress bar the parent updates."""
+    """A dataset recorded in a second process, with a progress bar the parent updates. The process is spawned,
+    so a script that runs a `Demo` itself needs Python's `if __name__ == "__main__":` guard (the CLI has it)."""
 
     def __init__(self, cfg, desc: str):
         import multiprocessing as mp
