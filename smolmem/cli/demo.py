@@ -23,7 +23,7 @@ def add_parser(sub) -> None:
                    help="scale data, training and evaluation to about this many minutes (default plan: ~25)")
     p.add_argument("--steps", type=int, default=None,
                    help="training steps of the memory-on and memory-off policies, keeping the default data "
-                        "(default 1000, or 1300 with --no-perceived; docs/results.md has other step counts)")
+                        "(default 800, or 1300 with --no-perceived; docs/results.md has other step counts)")
     p.add_argument("--perceived", action=argparse.BooleanOptionalAction, default=True,
                    help="PickPlace on pixels through the layout perception (default). --no-perceived: the "
                         "memory-on and memory-off policies learn PickPlace from the images beside CueRecall "

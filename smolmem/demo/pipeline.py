@@ -231,8 +231,7 @@ class BackgroundRecording:
         if self.process.is_alive():
             self.process.terminate()
             self.process.join()
-        self._watch.join()
-        self.bar.close()
+        self._watch.join()  # it closes the bar
 
     def totals(self) -> dict:
         info = json.loads((self.root / "meta" / "info.json").read_text())
@@ -281,46 +280,41 @@ class Demo:
         self.state.setdefault("plan", self._plan_dict())
 
     # ------------------------------------------------------------------ stages
-    def record(self) -> BackgroundRecording | None:
-        """The CueRecall dataset here and, when `perceived`, the PickPlace one in a second process at the same
-        time (one recording keeps only ~1.2 of the two cores busy). The second may still be recording when this
-        returns: the memory policies' training starts beside it, and `finish_recording` waits for it."""
+    def record(self) -> None:
         from tqdm import tqdm
 
         from smolmem.sim.record import RecordConfig, record_dataset
 
-        other = self._start_record_perceived() if self.plan.perceived and not self.done("record_perceived") else None
-        if not self.done("record"):
-            root = self.out / "dataset"
-            total = sum(self.plan.episodes[t] for t in self.plan.tasks)
-            bar = tqdm(total=total, desc="1/4 recording " + "+".join(self.plan.tasks), unit="ep")
-            cfg = RecordConfig(repo_id=REPO_ID, root=root, task=self.plan.record_task(), episodes=total,
-                               cue_cycle=self.plan.cue_cycle, resume=(root / "meta" / "info.json").is_file())
-            try:
-                ds = record_dataset(cfg, progress=lambda done, _t, _k: bar.update(done - bar.n))
-            except BaseException:
-                if other is not None:
-                    other.stop()
-                raise
-            finally:
-                bar.close()
-            self._mark("record", {"root": str(root), "episodes": ds.meta.total_episodes,
-                                  "frames": ds.meta.total_frames, "seconds": bar.format_dict["elapsed"]})
-        return other
+        if self.done("record"):
+            return
+        root = self.out / "dataset"
+        total = sum(self.plan.episodes[t] for t in self.plan.tasks)
+        bar = tqdm(total=total, desc="1/4 recording " + "+".join(self.plan.tasks), unit="ep")
+        cfg = RecordConfig(repo_id=REPO_ID, root=root, task=self.plan.record_task(), episodes=total,
+                           cue_cycle=self.plan.cue_cycle, resume=(root / "meta" / "info.json").is_file())
+        try:
+            ds = record_dataset(cfg, progress=lambda done, _t, _k: bar.update(done - bar.n))
+        finally:
+            bar.close()
+        self._mark("record", {"root": str(root), "episodes": ds.meta.total_episodes, "frames": ds.meta.total_frames,
+                              "seconds": bar.format_dict["elapsed"]})
+
+    def start_recording_perceived(self) -> BackgroundRecording | None:
+        """The PickPlace dataset in a second process, beside the CueRecall recording and the first training (one
+        recording keeps only ~1.2 of the two cores busy); `finish_recording` waits for it."""
+        from smolmem.sim.record import RecordConfig
+
+        if not self.plan.perceived or self.done("record_perceived"):
+            return None
+        root = self.out / "dataset_pick_place"  # labelled with the first frame's layout (environment_state)
+        cfg = RecordConfig(repo_id=PERCEIVED_REPO_ID, root=root, task="PickPlace", episodes=self.plan.perceived_episodes,
+                           environment_state="layout", resume=(root / "meta" / "info.json").is_file())
+        return BackgroundRecording(cfg, "1/4 recording PickPlace told the layout")
 
     def finish_recording(self, other: BackgroundRecording | None) -> None:
         if other is not None:
             other.wait()
             self._mark("record_perceived", {"root": str(other.root), **other.totals(), "seconds": other.seconds})
-
-    def _start_record_perceived(self) -> BackgroundRecording:
-        """PickPlace demonstrations labelled with the first frame's layout (observation.environment_state)."""
-        from smolmem.sim.record import RecordConfig
-
-        root = self.out / "dataset_pick_place"
-        cfg = RecordConfig(repo_id=PERCEIVED_REPO_ID, root=root, task="PickPlace", episodes=self.plan.perceived_episodes,
-                           environment_state="layout", resume=(root / "meta" / "info.json").is_file())
-        return BackgroundRecording(cfg, "1/4 recording PickPlace told the layout")
 
     def train_perception(self) -> Path:
         """The layout perception: a small CNN trained on the twin's rendered first frames, labelled by the sim."""
@@ -457,8 +451,9 @@ class Demo:
         est = self.plan.estimate_s()
         self.say(f"smolmem demo -> {self.out}  (estimated {sum(est.values()) / 60:.0f} min on a 2-core CPU: "
                  + ", ".join(f"{k} {v / 60:.1f}" for k, v in est.items()) + " min)")
-        recording = self.record()
+        recording = self.start_recording_perceived()
         try:
+            self.record()
             world_model = self.train_world_model() if self.plan.world_model else None
             for variant in self.plan.variants:
                 self.train(variant, world_model)

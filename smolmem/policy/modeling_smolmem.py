@@ -247,6 +247,7 @@ class SmolMemPolicy(PreTrainedPolicy):
             if std is not None and len(names) == len(std):  # the training noise's scale
                 config.environment_state_std = xy_std(names, std)
         self._warned_no_frame_index = False
+        self._ignored_env_dims = ignored_dims(config.environment_state_ignore)
         self._feature_cache = FrameCache(config.max_cached_frames)  # frame -> frozen vision features
         self._prefix_cache = FrameCache(config.max_cached_frames)  # frame -> whole prefix (frozen connector)
         self._bf16 = False
@@ -350,7 +351,7 @@ class SmolMemPolicy(PreTrainedPolicy):
         if self.training and self.config.environment_state_train_noise:
             env_state = env_state + perception_like_offset(env_state, self.config.environment_state_std,
                                                            self.config.environment_state_train_noise)
-        env_state = hold_ignored(env_state, ignored_dims(self.config.environment_state_ignore))
+        env_state = hold_ignored(env_state, self._ignored_env_dims)
         enc.env_state = (env_state[:, -1:] if last_only else env_state).flatten(0, 1).to(enc.cognitive.device)
 
     def _frame_index(self, batch: dict[str, Tensor]) -> Tensor | None:
