@@ -66,8 +66,9 @@ def test_quick_demo_resumes_after_interruption_and_writes_a_consistent_report(tm
 
     seen = SmolMemPolicy.from_pretrained(out / "train" / "perceived" / "checkpoints" / "last" / "pretrained_model")
     assert seen.config.use_environment_state and seen.config.n_action_steps == 50 and not seen.config.use_memory
-    assert seen.config.environment_state_ignore == ["object.yaw"]  # the perception does not see it
-    assert LayoutPerception.load(out / "perception" / "model").config.task == "SO101PickPlace-v0"
+    assert seen.config.environment_state_ignore == []  # it reads the cube's yaw, which the perception sees
+    perception = LayoutPerception.load(out / "perception" / "model").config
+    assert perception.task == "SO101PickPlace-v0" and perception.yaw_crops == {"top": 16}
     told = LeRobotDataset("smolmem/demo_so101_pick_place", root=out / "dataset_pick_place")
     assert told.meta.total_episodes == 2 and "observation.environment_state" in told.meta.features
 

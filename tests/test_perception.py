@@ -123,6 +123,45 @@ def test_training_finds_the_goal_on_held_out_layouts(tmp_path):
 
 
 
+def test_the_yaw_window_reads_which_way_the_cube_is_turned(tmp_path):
+    """The cube is ~4 px in the 128-pixel top camera: read from its own 16-pixel window, 400 steps get its yaw to
+    ~9 deg RMS here (4.9 deg at the demo's 1400 steps). From the keypoints alone the yaw stayed at its mean's
+    error, ~26 deg, however long it trained (docs/twins.md)."""
+    torch.manual_seed(0)
+    report = train_layout_perception(PerceptionTrainSpec(output_dir=tmp_path, layouts=800, val_layouts=100,
+                                                         steps=400, batch_size=32, lr=3e-3, image_size=128,
+                                                         cameras=["top"], eval_every=400))
+    held, mean = report["held_out"], report["predicting_the_mean"]
+    assert held["object_yaw_deg"] < 0.6 * mean["object_yaw_deg"], (held, mean)
+    assert LayoutPerception.load(tmp_path / "model").config.yaw_crops == {"top": 16}
+
+
+def test_the_window_sits_on_the_peak_not_where_the_spread_pulls_the_soft_argmax():
+    from smolmem.perception.model import peak_point, spatial_soft_argmax
+
+    logits = torch.zeros(1, 1, 32, 32)
+    logits[0, 0, 8, 24] = 8.0  # a clear peak at (x, y) = (0.53, -0.47), and a flat rest over the whole map
+    peak = peak_point(logits[:, 0])
+    whole, _ = spatial_soft_argmax(logits, torch.zeros(1, 1, 32, 32))
+    np.testing.assert_allclose(peak[0].numpy(), [49 / 32 - 1, 17 / 32 - 1], atol=0.02)
+    assert abs(whole[0, 0, 0].item()) < 0.45  # the spread pulled it towards the centre
+
+
+def test_a_perception_saved_without_a_yaw_window_still_loads(tmp_path):
+    model = small_perception(cameras=("top",))
+    model.config.yaw_crops = {}
+    model = LayoutPerception(model.config)
+    model.save(tmp_path / "model")
+    config = tmp_path / "model" / "config.json"
+    raw = json.loads(config.read_text())
+    del raw["yaw_crops"]  # as models written before it existed
+    config.write_text(json.dumps(raw))
+    loaded = LayoutPerception.load(tmp_path / "model")
+    assert loaded.config.yaw_crops == {} and not loaded.crops
+    with pytest.raises(SmolMemError, match="does not see"):
+        LayoutPerception(LayoutPerceptionConfig(cameras=["top"], yaw_crops={"wrist": 48}))
+
+
 def test_cli_reports_bad_arguments_in_one_line(tmp_path):
     proc = subprocess.run([str(BIN / "smolmem"), "perception", "train", "--task", "Stack", "--output", str(tmp_path)],
                           capture_output=True, text=True)

@@ -54,7 +54,7 @@ PREFIX_SHARE_S_PER_FRAME = 0.0012  # writing the encoded prefixes, or reading th
 STEP_S = {"smolmem": 0.37, "memory_off": 0.17}  # 1300-step runs: 0.414 / 0.223 and 0.374 / 0.173 (12-14), 0.356 / 0.170 (12-16)
 PERCEIVED_STEP_S = 0.20  # batch 32, memory off, one frame a sample (2026-12-16)
 PERCEPTION_RENDER_S_PER_LAYOUT = 0.0053
-PERCEPTION_STEP_S = 0.13  # batch 32 (2026-12-16)
+PERCEPTION_STEP_S = 0.135  # batch 32, with the yaw window (2026-12-17: 1400 steps in 187 s)
 WORLD_MODEL_STEP_S = 0.45
 WORLD_MODEL_SLOWDOWN = 1.6
 EVAL_S_PER_EPISODE = {"CueRecall": 1.6, "PickPlace": 1.8}  # per worker; 2026-12-16: 30 in 22-24 s with 2
@@ -94,12 +94,13 @@ class DemoPlan:
     quick: bool = False
     variants: list[str] = field(default_factory=lambda: list(VARIANTS))
     # PickPlace on pixels (the `perceived` variant): its own layout-labelled PickPlace demonstrations, a policy
-    # told the layout (not its yaw, which the perception does not see), and the perception that sees it.
+    # told the layout (the cube's position and yaw, the goal's position), and the perception that sees it.
+    # `perceived_ignore` holds told values at their mean (the yaw, for a perception that cannot see it).
     perceived: bool = True
     perceived_episodes: int = 100
     perceived_steps: int = 1600
     perceived_batch_size: int = 32
-    perceived_ignore: list[str] = field(default_factory=lambda: ["object.yaw"])
+    perceived_ignore: list[str] = field(default_factory=list)
     perceived_prefix_every: int = 2  # the prefill encodes every other frame; the one between reuses it (33 ms)
     perception_layouts: int = 4000
     perception_steps: int = 1400

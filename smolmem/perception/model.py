@@ -41,6 +41,9 @@ class LayoutPerceptionConfig:
     word_dim: int = 32
     text_dim: int = 64
     max_words: int = 16
+    # camera -> side in pixels of the window, around where keypoint 0 (the named object) is, from which the
+    # yaw is read at full resolution; {} reads it from the keypoints alone, as models saved before 2026-12-17 do
+    yaw_crops: dict[str, int] = field(default_factory=lambda: {"top": 16})
     vocab: list[str] = field(default_factory=lambda: [PAD, UNK])
     target_mean: list[float] = field(default_factory=lambda: [0.0] * len(TARGET_NAMES))
     target_std: list[float] = field(default_factory=lambda: [1.0] * len(TARGET_NAMES))
@@ -91,6 +94,20 @@ def spatial_soft_argmax(logits: Tensor, features: Tensor) -> tuple[Tensor, Tenso
     return xy, torch.einsum("bkn,bcn->bkc", prob, features.flatten(2))
 
 
+def peak_point(logits: Tensor, radius: int = 3) -> Tensor:
+    """(B, H, W) score maps -> (B, 2) (x, y) in [-1, 1]: the soft-argmax within `radius` cells of the best cell.
+    Over the whole map, the probability spread far from the peak pulls the point towards the image centre (a
+    median 2.9 px off the cube in the top camera, against 0.8 px this way)."""
+    b, h, w = logits.shape
+    best = logits.flatten(1).argmax(-1)
+    rows = (torch.arange(h, device=logits.device)[None, :] - (best // w)[:, None]).abs() <= radius
+    cols = (torch.arange(w, device=logits.device)[None, :] - (best % w)[:, None]).abs() <= radius
+    near = rows[:, :, None] & cols[:, None, :]
+    prob = logits.masked_fill(~near, float("-inf")).flatten(1).softmax(-1).view(b, h, w)
+    return torch.stack([(prob.sum(1) * grid_coordinates(w, logits.device, logits.dtype)).sum(-1),
+                        (prob.sum(2) * grid_coordinates(h, logits.device, logits.dtype)).sum(-1)], dim=-1)
+
+
 class CameraStem(nn.Module):
     """128 px -> 32×32 features, modulated by the instruction (FiLM), -> K keypoints.
 
@@ -124,6 +141,28 @@ class CameraStem(nn.Module):
         return torch.cat([xy, feat], dim=-1), logits
 
 
+class CropReader(nn.Module):
+    """A full-resolution window around a point of the image -> features. The cube's yaw needs its own pixels:
+    the stems' 4x-downsampled features keep where a 4-pixel cube is but not which way it is turned (with them
+    alone the yaw came out as its mean, 26 deg RMS; from a 16-pixel window of the top camera, ~4 deg)."""
+
+    def __init__(self, size: int, image_size: int, dim: int = 64):
+        super().__init__()
+        self.size, self.scale = size, size / image_size
+        self.net = nn.Sequential(
+            nn.Conv2d(3, 32, 3, padding=1), nn.ReLU(), nn.Conv2d(32, 32, 3, stride=2, padding=1), nn.ReLU(),
+            nn.Conv2d(32, 64, 3, stride=2, padding=1), nn.ReLU(), nn.AdaptiveAvgPool2d(2), nn.Flatten(),
+            nn.Linear(256, dim), nn.ReLU())
+
+    def forward(self, image: Tensor, centre: Tensor) -> Tensor:
+        """image (B, 3, H, W), centre (B, 2) as (x, y) in [-1, 1] -> (B, dim)."""
+        theta = torch.zeros(len(image), 2, 3, dtype=image.dtype, device=image.device)
+        theta[:, 0, 0] = theta[:, 1, 1] = self.scale
+        theta[:, :, 2] = centre
+        grid = nn.functional.affine_grid(theta, [len(image), 3, self.size, self.size], align_corners=False)
+        return self.net(nn.functional.grid_sample(image, grid, align_corners=False))
+
+
 class LayoutPerception(nn.Module):
     """Images (uint8 NHWC per camera) + instruction -> the twin's layout environment_state."""
 
@@ -136,6 +175,13 @@ class LayoutPerception(nn.Module):
         self.stems = nn.ModuleDict({cam: CameraStem(c.channels, c.keypoints, c.text_dim) for cam in c.cameras})
         self.head = nn.Sequential(nn.Linear(len(c.cameras) * c.keypoints * (2 + c.channels) + c.text_dim, 256), nn.ReLU(),
                                   nn.Linear(256, 256), nn.ReLU(), nn.Linear(256, len(TARGET_NAMES)))
+        unknown = sorted(set(c.yaw_crops) - set(c.cameras))
+        if unknown:
+            raise SmolMemError(f"the yaw is read from camera(s) {unknown}, which the perception does not see "
+                               f"(its cameras: {c.cameras})")
+        self.crops = nn.ModuleDict({cam: CropReader(px, c.image_size) for cam, px in c.yaw_crops.items()})
+        if self.crops:
+            self.yaw_head = nn.Sequential(nn.Linear(len(self.crops) * (64 + 2), 128), nn.ReLU(), nn.Linear(128, 2))
         self.register_buffer("mean", torch.tensor(c.target_mean, dtype=torch.float32), persistent=False)
         self.register_buffer("std", torch.tensor(c.target_std, dtype=torch.float32), persistent=False)
 
@@ -145,16 +191,26 @@ class LayoutPerception(nn.Module):
         _, h = self.text(packed)  # (2, B, text_dim / 2): the last state of each direction
         return torch.cat([h[0], h[1]], dim=-1)
 
-    def forward(self, images: dict[str, Tensor], token_ids: Tensor, lengths: Tensor,
-                return_maps: bool = False) -> Tensor | tuple[Tensor, dict[str, Tensor]]:
+    def forward(self, images: dict[str, Tensor], token_ids: Tensor, lengths: Tensor, return_maps: bool = False,
+                crop_centres: dict[str, Tensor] | None = None) -> Tensor | tuple[Tensor, dict[str, Tensor]]:
         """Normalised targets (B, 7) from float images (B, 3, H, W) in [0, 1]; with `return_maps`, also each
-        camera's keypoint score maps (keypoint 0 is trained onto the object, 1 onto the goal)."""
+        camera's keypoint score maps (keypoint 0 is trained onto the object, 1 onto the goal). The yaw windows
+        sit where keypoint 0 peaks, or at `crop_centres` (B, 2 per camera; NaN rows: the peak)."""
         text = self.encode_text(token_ids, lengths)
-        points, maps = [], {}
+        points, maps, seen = [], {}, []
         for cam in self.config.cameras:
             keypoints, maps[cam] = self.stems[cam](images[cam] * 2 - 1, text)
             points.append(keypoints.flatten(1))
+            if cam in self.crops:
+                centre = peak_point(maps[cam][:, 0].detach())
+                if crop_centres is not None and cam in crop_centres:  # training: where the object truly is
+                    given = crop_centres[cam]
+                    centre = torch.where(torch.isnan(given), centre, given)
+                seen += [self.crops[cam](images[cam] * 2 - 1, centre), centre]
         out = self.head(torch.cat([*points, text], dim=-1))
+        if self.crops:
+            yaw = TARGET_NAMES.index("object.sin4yaw")
+            out = torch.cat([out[:, :yaw], self.yaw_head(torch.cat(seen, dim=-1)), out[:, yaw + 2:]], dim=-1)
         return (out, maps) if return_maps else out
 
     def batch_tokens(self, instructions: list[str]) -> tuple[Tensor, Tensor]:
@@ -223,6 +279,7 @@ class LayoutPerception(nn.Module):
         if raw.pop("type", None) != "smolmem_layout_perception":
             raise SmolMemError(f"{cfg_path} is not a smolmem layout perception config")
         raw.pop("state_names", None)
+        raw.setdefault("yaw_crops", {})  # saved before the yaw window existed
         try:
             model = cls(LayoutPerceptionConfig(**raw))
             model.load_state_dict(load_file(str(weights)))

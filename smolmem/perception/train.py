@@ -52,6 +52,9 @@ class PerceptionTrainSpec:
     eval_every: int = 500
     heatmap_weight: float = 0.1  # keypoints 0 and 1 are also taught where the object and the goal appear
     heatmap_sigma: float = 0.1  # the target's width, in [-1, 1] image units (~1.5 feature cells)
+    # camera -> window side in pixels the yaw is read from (LayoutPerceptionConfig.yaw_crops); None: the top
+    # camera's 16 pixels when it is one of the cameras, else the keypoints alone
+    yaw_crops: dict[str, int] | None = None
 
 
 def heatmap_loss(maps: dict[str, torch.Tensor], points: dict[str, torch.Tensor], sigma: float) -> torch.Tensor:
@@ -106,7 +109,9 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
 
     targets = encode_targets(train.states)
     vocab = [PAD, UNK, *sorted({w for s in train.instructions for w in words(s)})]
+    yaw_crops = spec.yaw_crops if spec.yaw_crops is not None else ({"top": 16} if "top" in spec.cameras else {})
     config = LayoutPerceptionConfig(cameras=list(spec.cameras), image_size=spec.image_size, vocab=vocab,
+                                    yaw_crops=yaw_crops,
                                     target_mean=targets.mean(0).tolist(),
                                     target_std=np.maximum(targets.std(0), 1e-3).tolist(),
                                     task=f"{spec.robot.upper()}{spec.task}-v0",
@@ -124,7 +129,13 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
         model.train()
         index = rng.choice(len(train), size=spec.batch_size, replace=False)
         batch_ids = ids[index][:, : int(lengths[index].max())]
-        pred, maps = model(_tensors(train, index, spec.cameras), batch_ids, lengths[index], return_maps=True)
+        # the yaw windows sit on the object, ~1 px off as at inference, from the first step (from where keypoint
+        # 0 peaks, before it has learned to, they see no cube and the yaw never gets learned)
+        centres = {c: torch.from_numpy(train.image_points[c][index, 0]
+                                       + rng.normal(0, 2 / spec.image_size, (len(index), 2)).astype(np.float32))
+                   for c in model.crops}
+        pred, maps = model(_tensors(train, index, spec.cameras), batch_ids, lengths[index], return_maps=True,
+                           crop_centres=centres)
         regression = torch.nn.functional.smooth_l1_loss(pred, norm_targets[index], beta=0.1)
         where = heatmap_loss(maps, {c: torch.from_numpy(train.image_points[c][index]) for c in spec.cameras},
                              spec.heatmap_sigma)
