@@ -20,7 +20,7 @@ from pathlib import Path
 import torch
 
 from smolmem.policy.memory import BankState
-from smolmem.policy.modeling_smolmem import SmolMemPolicy, _select
+from smolmem.policy.modeling_smolmem import SmolMemPolicy, select_frames
 from smolmem.policy.report import policy_config, training_batch
 
 
@@ -29,7 +29,7 @@ def per_frame_losses(policy: SmolMemPolicy, enc, now, actions, action_pad, frame
     offsets, n = policy.config.group_offsets, policy.config.chunk_size
     bank, rows, losses = BankState(), torch.arange(b) * g, []
     for i, off in enumerate(offsets):
-        enc_i = _select(enc, rows + i)
+        enc_i = select_frames(enc, rows + i)
         extra, extra_mask, bank = policy.model.memory_step(enc_i, bank, (now + off).clamp(min=0))
         ctx = policy.model.context(enc_i, extra, extra_mask)
         start = off - offsets[0]

@@ -74,7 +74,7 @@ def encode_layouts(policy, pre, seeds: list[int], distractor: bool) -> dict:
 
 def fit(policy, train: dict, held: dict, target: str, grid: int, steps: int) -> dict:
     from smolmem.policy.frame_cache import unpack_prefix
-    from smolmem.policy.modeling_smolmem import _select
+    from smolmem.policy.modeling_smolmem import select_frames
     from smolmem.policy.readout import SpatialReadout
 
     tr, te = unpack_prefix(train["items"], torch.float32), unpack_prefix(held["items"], torch.float32)
@@ -94,7 +94,7 @@ def fit(policy, train: dict, held: dict, target: str, grid: int, steps: int) -> 
     n = len(y_tr)
     for _ in range(steps):
         idx = torch.randint(0, n, (32,))
-        loss = (((predict(_select(tr, idx)) - y_tr[idx]) / sd) ** 2).mean()
+        loss = (((predict(select_frames(tr, idx)) - y_tr[idx]) / sd) ** 2).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()

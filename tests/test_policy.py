@@ -121,14 +121,14 @@ def test_one_expert_pass_over_the_group_gives_each_frame_the_loss_of_a_frame_by_
     per_sample, _ = policy.forward(batch, reduction="none")
 
     from smolmem.policy.memory import BankState
-    from smolmem.policy.modeling_smolmem import _select
+    from smolmem.policy.modeling_smolmem import select_frames
 
     cfg, model = policy.config, policy.model
     offsets, g = cfg.group_offsets, len(cfg.group_offsets)
     enc = policy._encode_frames(*policy._inputs(batch))
     bank, rows, expected = BankState(), torch.arange(2) * g, []
     for i, off in enumerate(offsets):
-        enc_i = _select(enc, rows + i)
+        enc_i = select_frames(enc, rows + i)
         extra, extra_mask, bank = model.memory_step(enc_i, bank, (batch["frame_index"].float() + off).clamp(min=0))
         start = off - offsets[0]
         pad = batch["action_is_pad"][:, start:start + 10] | batch["observation.state_is_pad"][:, i:i + 1]
@@ -170,7 +170,7 @@ def test_observe_writes_memory_and_a_following_chunk_reuses_the_encoding(monkeyp
     assert len(policy._bank) == 0 and policy._step == 0
 
 
-def test_select_action_observes_between_chunks():
+def testselect_frames_action_observes_between_chunks():
     policy = make_policy(n_action_steps=5).eval()
     for i in range(7):
         policy.select_action(frame_batch(seed=i))

@@ -10,7 +10,7 @@ import torch
 from test_policy import CAMS, lang, make_policy
 
 from smolmem.policy.memory import BankState
-from smolmem.policy.modeling_smolmem import _select
+from smolmem.policy.modeling_smolmem import select_frames
 
 COLORS = torch.eye(3)
 
@@ -50,7 +50,7 @@ def accuracy(policy, reference_cfg, b=30):
         g = len(policy.config.group_offsets)
         bank = BankState()
         for i, off in enumerate(policy.config.group_offsets):
-            e = _select(enc, torch.arange(b) * g + i)
+            e = select_frames(enc, torch.arange(b) * g + i)
             extra, mask, bank = policy.model.memory_step(e, bank, torch.full((b,), 50.0 + off))
         torch.manual_seed(1)
         acts = policy.model.sample_actions(policy.model.context(e, extra, mask), b, 6, "cpu")
