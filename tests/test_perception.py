@@ -125,8 +125,8 @@ def test_training_finds_the_goal_on_held_out_layouts(tmp_path):
 
 def test_the_yaw_window_reads_which_way_the_cube_is_turned(tmp_path):
     """The cube is ~4 px in the 128-pixel top camera: read from its own 16-pixel window, 400 steps get its yaw to
-    10 deg RMS here (4.9 deg at the demo's 1400 steps), against the mean's 25. From the keypoints alone
-    (`yaw_crops={}`) the same run gets 27 deg (docs/twins.md)."""
+    10 deg RMS here (4.8 deg at the demo's 1000 steps on 4000 layouts), against the mean's 25. From the
+    keypoints alone (`yaw_crops={}`) the same run gets 27 deg (docs/twins.md)."""
     torch.manual_seed(0)
     report = train_layout_perception(PerceptionTrainSpec(output_dir=tmp_path, layouts=800, val_layouts=100,
                                                          steps=400, batch_size=32, lr=3e-3, image_size=128,

@@ -103,7 +103,9 @@ class DemoPlan:
     perceived_ignore: list[str] = field(default_factory=list)
     perceived_prefix_every: int = 2  # the prefill encodes every other frame; the one between reuses it (33 ms)
     perception_layouts: int = 4000
-    perception_steps: int = 1400
+    # 1000 steps: 0.73 cm and 4.8 deg, the policy 76/100 on pixels; 1400 gave 0.62 cm, 4.9 deg and 78/100 but
+    # took the demo to 25:22 in a slow hour (docs/results.md)
+    perception_steps: int = 1000
     perception_batch_size: int = 32
 
     def record_task(self) -> str:
