@@ -25,21 +25,21 @@ BINS_DEG = (0, 15, 30, 45)
 def layouts(task: str, seeds: list[int], perception: str | None) -> tuple[np.ndarray, np.ndarray | None]:
     """The true cube yaw of each seed (radians) and, with a perception, what it sees there."""
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from smolmem.perception import LayoutPerception
-    from smolmem.sim.env import TwinEnv
+    import gymnasium as gym
 
-    robot, name = task[:5].lower(), task[5:].removesuffix("-v0")
+    import smolmem.sim  # noqa: F401  (registers the twins)
+    from smolmem.perception import LayoutPerception
+
     model = LayoutPerception.load(perception) if perception else None
-    cameras = tuple(model.config.cameras) if model else ("top",)
-    env = TwinEnv(task=name, robot=robot, image_size=model.config.image_size if model else 64, cameras=cameras,
-                  environment_state="layout")
+    env = gym.make(f"smolmem/{task}", image_size=model.config.image_size if model else 64,
+                   cameras=tuple(model.config.cameras) if model else ("top",), environment_state="layout")
     true, seen = [], []
     try:
         for seed in seeds:
             obs, _ = env.reset(seed=int(seed))
             true.append(obs["environment_state"][3])
             if model:
-                seen.append(model.predict(obs["pixels"], env.instruction)[3])
+                seen.append(model.predict(obs["pixels"], env.unwrapped.instruction)[3])
     finally:
         env.close()
     return np.array(true), (np.array(seen) if model else None)

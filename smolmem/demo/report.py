@@ -120,14 +120,13 @@ def write_report(out: Path, state: dict, plan) -> Path:
     lines += ["", f"Chance on CueRecall (K = {CUE_SPOTS}) is {100 / CUE_SPOTS:.1f}%."]
     if results.get("perception"):
         err = results["perception"]["held_out"]
-        ignored = ", ".join(plan.perceived_ignore)
         lines += ["", "`perceived`: a PickPlace-only policy (memory off) told the layout, which it reads from the "
                   "layout perception: a small CNN that sees the first frame's cameras and instruction, trained on "
                   f"{results['perception']['layouts']} rendered layouts. Its held-out error: the named cube "
                   f"{err['object_xy_cm']:.2f} cm, the goal {err['goal_xy_cm']:.2f} cm (RMS, in the table plane), "
                   f"the cube's yaw {err['object_yaw_deg']:.1f}°."
-                  + (f" The policy ignores the told {ignored} and reads it from the images." if plan.perceived_ignore
-                     else "")]
+                  + (f" The policy ignores the told {', '.join(plan.perceived_ignore)} and reads it from the images."
+                     if plan.perceived_ignore else "")]
     lines += ["", "## Goals", "",
               "| what | measured | goal | met |", "|---|---|---|---|"]
     for g in results["goals"]:

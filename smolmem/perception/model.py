@@ -22,6 +22,7 @@ from smolmem.sim.tasks.base import ENVIRONMENT_STATE_NAMES
 logger = logging.getLogger(__name__)
 
 PAD, UNK = "<pad>", "<unk>"
+YAW_CROPS = {"top": 16}  # camera -> side in pixels of the window the cube's yaw is read from (see CropReader)
 # what the network regresses: the yaw as (sin 4·yaw, cos 4·yaw), because a cube looks the same every 90°
 TARGET_NAMES = ["object.x", "object.y", "object.z", "object.sin4yaw", "object.cos4yaw", "goal.x", "goal.y"]
 
@@ -43,7 +44,7 @@ class LayoutPerceptionConfig:
     max_words: int = 16
     # camera -> side in pixels of the window, around where keypoint 0 (the named object) is, from which the
     # yaw is read at full resolution; {} reads it from the keypoints alone, as models saved before 2026-12-17 do
-    yaw_crops: dict[str, int] = field(default_factory=lambda: {"top": 16})
+    yaw_crops: dict[str, int] = field(default_factory=lambda: dict(YAW_CROPS))
     vocab: list[str] = field(default_factory=lambda: [PAD, UNK])
     target_mean: list[float] = field(default_factory=lambda: [0.0] * len(TARGET_NAMES))
     target_std: list[float] = field(default_factory=lambda: [1.0] * len(TARGET_NAMES))
@@ -88,10 +89,14 @@ def spatial_soft_argmax(logits: Tensor, features: Tensor) -> tuple[Tensor, Tenso
     expected feature there (B, K, C)."""
     b, k, h, w = logits.shape
     prob = logits.flatten(2).softmax(-1)
-    grid = prob.view(b, k, h, w)
-    xy = torch.stack([(grid.sum(2) * grid_coordinates(w, logits.device, logits.dtype)).sum(-1),
-                      (grid.sum(3) * grid_coordinates(h, logits.device, logits.dtype)).sum(-1)], dim=-1)
-    return xy, torch.einsum("bkn,bcn->bkc", prob, features.flatten(2))
+    return expected_xy(prob.view(b, k, h, w)), torch.einsum("bkn,bcn->bkc", prob, features.flatten(2))
+
+
+def expected_xy(prob: Tensor) -> Tensor:
+    """(..., H, W) probability maps -> (..., 2) expected (x, y) in [-1, 1]."""
+    h, w = prob.shape[-2:]
+    return torch.stack([(prob.sum(-2) * grid_coordinates(w, prob.device, prob.dtype)).sum(-1),
+                        (prob.sum(-1) * grid_coordinates(h, prob.device, prob.dtype)).sum(-1)], dim=-1)
 
 
 def peak_point(logits: Tensor, radius: int = 3) -> Tensor:
@@ -103,9 +108,7 @@ def peak_point(logits: Tensor, radius: int = 3) -> Tensor:
     rows = (torch.arange(h, device=logits.device)[None, :] - (best // w)[:, None]).abs() <= radius
     cols = (torch.arange(w, device=logits.device)[None, :] - (best % w)[:, None]).abs() <= radius
     near = rows[:, :, None] & cols[:, None, :]
-    prob = logits.masked_fill(~near, float("-inf")).flatten(1).softmax(-1).view(b, h, w)
-    return torch.stack([(prob.sum(1) * grid_coordinates(w, logits.device, logits.dtype)).sum(-1),
-                        (prob.sum(2) * grid_coordinates(h, logits.device, logits.dtype)).sum(-1)], dim=-1)
+    return expected_xy(logits.masked_fill(~near, float("-inf")).flatten(1).softmax(-1).view(b, h, w))
 
 
 class CameraStem(nn.Module):
@@ -148,7 +151,7 @@ class CropReader(nn.Module):
 
     def __init__(self, size: int, image_size: int, dim: int = 64):
         super().__init__()
-        self.size, self.scale = size, size / image_size
+        self.size, self.scale, self.dim = size, size / image_size, dim
         self.net = nn.Sequential(
             nn.Conv2d(3, 32, 3, padding=1), nn.ReLU(), nn.Conv2d(32, 32, 3, stride=2, padding=1), nn.ReLU(),
             nn.Conv2d(32, 64, 3, stride=2, padding=1), nn.ReLU(), nn.AdaptiveAvgPool2d(2), nn.Flatten(),
@@ -181,7 +184,8 @@ class LayoutPerception(nn.Module):
                                f"(its cameras: {c.cameras})")
         self.crops = nn.ModuleDict({cam: CropReader(px, c.image_size) for cam, px in c.yaw_crops.items()})
         if self.crops:
-            self.yaw_head = nn.Sequential(nn.Linear(len(self.crops) * (64 + 2), 128), nn.ReLU(), nn.Linear(128, 2))
+            width = sum(crop.dim + 2 for crop in self.crops.values())  # each window's features and its centre
+            self.yaw_head = nn.Sequential(nn.Linear(width, 128), nn.ReLU(), nn.Linear(128, 2))
         self.register_buffer("mean", torch.tensor(c.target_mean, dtype=torch.float32), persistent=False)
         self.register_buffer("std", torch.tensor(c.target_std, dtype=torch.float32), persistent=False)
 
@@ -199,14 +203,15 @@ class LayoutPerception(nn.Module):
         text = self.encode_text(token_ids, lengths)
         points, maps, seen = [], {}, []
         for cam in self.config.cameras:
-            keypoints, maps[cam] = self.stems[cam](images[cam] * 2 - 1, text)
+            image = images[cam] * 2 - 1
+            keypoints, maps[cam] = self.stems[cam](image, text)
             points.append(keypoints.flatten(1))
             if cam in self.crops:
                 centre = peak_point(maps[cam][:, 0].detach())
                 if crop_centres is not None and cam in crop_centres:  # training: where the object truly is
                     given = crop_centres[cam]
                     centre = torch.where(torch.isnan(given), centre, given)
-                seen += [self.crops[cam](images[cam] * 2 - 1, centre), centre]
+                seen += [self.crops[cam](image, centre), centre]
         out = self.head(torch.cat([*points, text], dim=-1))
         if self.crops:
             yaw = TARGET_NAMES.index("object.sin4yaw")

@@ -17,6 +17,7 @@ from smolmem.perception.data import LayoutFrames, render_layouts
 from smolmem.perception.model import (
     PAD,
     UNK,
+    YAW_CROPS,
     LayoutPerception,
     LayoutPerceptionConfig,
     decode_targets,
@@ -52,8 +53,8 @@ class PerceptionTrainSpec:
     eval_every: int = 500
     heatmap_weight: float = 0.1  # keypoints 0 and 1 are also taught where the object and the goal appear
     heatmap_sigma: float = 0.1  # the target's width, in [-1, 1] image units (~1.5 feature cells)
-    # camera -> window side in pixels the yaw is read from (LayoutPerceptionConfig.yaw_crops); None: the top
-    # camera's 16 pixels when it is one of the cameras, else the keypoints alone
+    # camera -> window side in pixels the yaw is read from (LayoutPerceptionConfig.yaw_crops); None: YAW_CROPS for
+    # the cameras it trains on (the top one's 16 pixels), else the keypoints alone
     yaw_crops: dict[str, int] | None = None
 
 
@@ -109,7 +110,8 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
 
     targets = encode_targets(train.states)
     vocab = [PAD, UNK, *sorted({w for s in train.instructions for w in words(s)})]
-    yaw_crops = spec.yaw_crops if spec.yaw_crops is not None else ({"top": 16} if "top" in spec.cameras else {})
+    yaw_crops = spec.yaw_crops if spec.yaw_crops is not None else {
+        cam: px for cam, px in YAW_CROPS.items() if cam in spec.cameras}
     config = LayoutPerceptionConfig(cameras=list(spec.cameras), image_size=spec.image_size, vocab=vocab,
                                     yaw_crops=yaw_crops,
                                     target_mean=targets.mean(0).tolist(),
