@@ -25,6 +25,7 @@ import torch.nn.functional as F
 
 import smolmem.policy.expert as expert_module
 import smolmem.policy.memory as memory_module
+from smolmem.numerics import machine_record
 from smolmem.policy.attention import attention
 from smolmem.policy.modeling_smolmem import SmolMemPolicy
 from smolmem.policy.report import policy_config, training_batch
@@ -137,7 +138,7 @@ def main() -> None:
         print(f"| {r['row']} | {r['fused_s']} | {r['masked_fill_s']} | {r['written_out_s']} | {r['ratio']} | "
               f"{r['ratio_to_masked_fill']} |")
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    meta = {"threads": args.threads, "steps": args.steps, "load_avg": os.getloadavg(), "torch": torch.__version__,
+    meta = {**machine_record(), "threads": args.threads, "steps": args.steps, "load_avg": os.getloadavg(),
             "config": "nano-cpu: 128 px, 2 LM layers, group 4 x stride 25, bf16 autocast, frozen connector"}
     args.out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
 

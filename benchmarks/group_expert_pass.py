@@ -19,6 +19,7 @@ from pathlib import Path
 
 import torch
 
+from smolmem.numerics import machine_record
 from smolmem.policy.memory import BankState
 from smolmem.policy.modeling_smolmem import SmolMemPolicy, select_frames
 from smolmem.policy.report import policy_config, training_batch
@@ -83,7 +84,7 @@ def main() -> None:
     for r in rows:
         print(f"| {r['cache']} | {r['per_frame_s']} | {r['one_pass_s']} | {r['ratio']} |")
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    meta = {"threads": args.threads, "steps": args.steps, "load_avg": os.getloadavg(),
+    meta = {**machine_record(), "threads": args.threads, "steps": args.steps, "load_avg": os.getloadavg(),
             "config": "nano-cpu: 128 px, 2 LM layers, batch 8 x group 4, bf16 autocast, frozen connector"}
     args.out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
 

@@ -18,13 +18,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import resource
 import statistics
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from smolmem.numerics import machine_record
 
 ROWS = [  # name, policy, image size, precision
     ("smolvla-512-fp32", "smolvla", 512, "fp32"),
@@ -172,7 +173,7 @@ def main() -> None:
               f"{r.get('chunk_after_write_s', float('nan')):13.2f} {r.get('chunk_memory_off_s', float('nan')):9.2f} "
               f"{extra:8.1f} {r['peak_rss_mb']:7d} {rss:6.2f}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    meta = {"machine": platform.platform(), "cpus": os.cpu_count(), "threads": args.threads,
+    meta = {**machine_record(), "cpus": os.cpu_count(), "threads": args.threads,
             "load_avg": os.getloadavg()}
     args.out.write_text(json.dumps({"meta": meta, "rows": results}, indent=2))
     print(f"wrote {args.out}")

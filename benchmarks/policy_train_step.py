@@ -13,13 +13,13 @@ import argparse
 import contextlib
 import json
 import os
-import platform
 import statistics
 import time
 from pathlib import Path
 
 import torch
 
+from smolmem.numerics import machine_record
 from smolmem.policy.modeling_smolmem import SmolMemPolicy
 from smolmem.policy.report import policy_config, training_batch
 
@@ -68,7 +68,7 @@ def main() -> None:
         print(f"{r['precision']:10s} {r['frames_per_step']:11d} {r['step_s']:7.2f} {r['vision_s']:9.2f} "
               f"{600 / r['step_s']:12.0f}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"meta": {"machine": platform.platform(), "threads": args.threads,
+    args.out.write_text(json.dumps({"meta": {**machine_record(), "threads": args.threads,
                                              "load_avg": os.getloadavg()}, "rows": rows}, indent=2))
     print(f"wrote {args.out}")
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shutil
 import tempfile
 import time
@@ -22,6 +21,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported
 
 import mujoco  # noqa: E402
 
+from smolmem.numerics import machine_record
 from smolmem.sim.env import TwinEnv  # noqa: E402
 from smolmem.sim.experts import make_expert  # noqa: E402
 
@@ -86,7 +86,7 @@ def main() -> None:
     print(f"{'measure':62s} {'robot':6s} {'value':>10s}")
     for r in rows:
         print(f"{r['what']:62s} {r['robot']:6s} {r['value']:>10}")
-    meta = {"machine": platform.platform(), "cpus": os.cpu_count(), "mujoco": mujoco.__version__,
+    meta = {**machine_record(), "cpus": os.cpu_count(), "mujoco": mujoco.__version__,
             "MUJOCO_GL": os.environ.get("MUJOCO_GL"), "load_avg": os.getloadavg()}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))

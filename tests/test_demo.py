@@ -106,22 +106,56 @@ def test_demo_refuses_to_mix_settings_in_one_folder(tmp_path):
 
 
 def test_budget_scales_the_plan():
-    from smolmem.demo.pipeline import plan_for
+    """The plan's sizes and its time model, on a faked bf16 machine (the time model is constants measured on
+    one: this checks the arithmetic, not a run)."""
+    from test_numerics import AMX_XEON
+
+    from smolmem.demo.plan import plan_for
     from smolmem.errors import SmolMemError
 
-    default, longer = plan_for(Path("x")), plan_for(Path("x"), budget_minutes=60)
+    default, longer = plan_for(Path("x"), cpu=AMX_XEON), plan_for(Path("x"), budget_minutes=60, cpu=AMX_XEON)
+    assert default.numeric_path == "bfloat16"
     assert longer.steps > default.steps and longer.eval_episodes >= default.eval_episodes
     assert longer.perceived_steps > default.perceived_steps and longer.perception_steps > default.perception_steps
     assert sum(default.estimate_s().values()) <= 25 * 60  # the issue's limit for the default
     for minutes in (15, 40):
-        assert abs(sum(plan_for(Path("x"), budget_minutes=minutes).estimate_s().values()) - minutes * 60) <= 60
+        plan = plan_for(Path("x"), budget_minutes=minutes, cpu=AMX_XEON)
+        assert abs(sum(plan.estimate_s().values()) - minutes * 60) <= 60
     # PickPlace on pixels by default; --no-perceived learns it from the images beside CueRecall instead
-    images = plan_for(Path("x"), perceived=False)
+    images = plan_for(Path("x"), perceived=False, cpu=AMX_XEON)
     assert default.runs() == [("smolmem", "CueRecall"), ("memory_off", "CueRecall"), ("perceived", "PickPlace")]
     assert ("smolmem", "PickPlace") in images.runs() and ("perceived", "PickPlace") not in images.runs()
     assert images.record_task() == "CueRecall:3,PickPlace:1" and default.record_task() == "CueRecall:1"
     with pytest.raises(SmolMemError, match="too short"):
-        plan_for(Path("x"), budget_minutes=2)
+        plan_for(Path("x"), budget_minutes=2, cpu=AMX_XEON)
+
+
+def test_plan_on_a_faked_avx2_machine_uses_its_fp32_time_model():
+    from test_numerics import AMX_XEON, ZEN3
+
+    from smolmem.demo.plan import plan_for
+
+    xeon, zen = plan_for(Path("x"), cpu=AMX_XEON), plan_for(Path("x"), cpu=ZEN3)
+    assert zen.numeric_path == "float32" and "AVX2" in zen.seconds.machine
+    est, ref = zen.estimate_s(), xeon.estimate_s()
+    assert all(est[k] >= ref[k] for k in ref) and sum(est.values()) > sum(ref.values())
+    # a budget is met with the time model of the machine the demo runs on
+    for minutes in (25, 45):
+        fitted = plan_for(Path("x"), budget_minutes=minutes, cpu=ZEN3)
+        assert abs(sum(fitted.estimate_s().values()) - minutes * 60) <= 90
+        assert fitted.steps < plan_for(Path("x"), budget_minutes=minutes, cpu=AMX_XEON).steps
+
+
+def test_a_demo_resumes_on_a_machine_with_another_numeric_path(tmp_path):
+    from test_numerics import AMX_XEON, ZEN3
+
+    from smolmem.demo.pipeline import Demo
+    from smolmem.demo.plan import plan_for
+
+    first = Demo(plan_for(tmp_path, cpu=AMX_XEON))
+    first._mark("record", {"seconds": 1})
+    again = Demo(plan_for(tmp_path, cpu=ZEN3))  # the same settings: no "other settings" refusal
+    assert again.done("record")
 
 
 def test_demo_steps_option_sets_the_plan_and_rejects_nonsense(tmp_path, capsys, monkeypatch):

@@ -34,7 +34,8 @@ def add_parser(sub) -> None:
 
 
 def cmd_demo(args) -> int:
-    from smolmem.demo.pipeline import Demo, plan_for
+    from smolmem.demo.pipeline import Demo
+    from smolmem.demo.plan import plan_for
     from smolmem.errors import SmolMemError
 
     out = args.output or Path("outputs/demo") / dt.date.today().isoformat()

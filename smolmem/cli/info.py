@@ -1,4 +1,5 @@
-"""`smolmem info`: versions and what is registered (envs, LeRobot plugin types)."""
+"""`smolmem info`: versions, this CPU and the numeric path chosen on it, and what is registered (envs, LeRobot
+plugin types)."""
 
 from __future__ import annotations
 
@@ -40,11 +41,18 @@ def cmd_info(args) -> int:
     import gymnasium as gym
     import lerobot
     import mujoco
+    import torch
 
     import smolmem
     import smolmem.sim  # noqa: F401  (registers the envs)
+    from smolmem.numerics import choose_path
 
-    print(f"smolmem {smolmem.__version__}  lerobot {lerobot.__version__}  mujoco {mujoco.__version__}")
+    print(f"smolmem {smolmem.__version__}  lerobot {lerobot.__version__}  mujoco {mujoco.__version__}  "
+          f"torch {torch.__version__}")
+    path = choose_path()
+    print(f"CPU: {path.cpu.model}, {path.cpu.cores} cores, {path.cpu.arch}; instruction sets: "
+          f"{' '.join(path.cpu.flags) or 'none of note'}; PyTorch runs at {path.cpu.isa}")
+    print(f"numeric path: {path.dtype} ({path.reason})")
     print("gymnasium envs:")
     for env in sorted(k for k in gym.registry if k.startswith("smolmem/")):
         print(f"  {env}")

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import os
 import shutil
 import signal
@@ -23,9 +22,10 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 
+from smolmem.demo.plan import PERCEIVED, VARIANTS, DemoPlan
 from smolmem.errors import SmolMemError
 from smolmem.training.presets import preset_args
 
@@ -33,146 +33,12 @@ logger = logging.getLogger(__name__)
 
 REPO_ID = "smolmem/demo_so101"
 PERCEIVED_REPO_ID = "smolmem/demo_so101_pick_place"
-PERCEIVED = "perceived"  # the variant name of the PickPlace policy that reads the perceived layout
 STATE_FILE = "demo_state.json"
 EVAL_SEED = 100_000  # held out: demonstrations use seeds 0, 1, 2, ...
 MIN_FREE_MB = 5_000  # datasets, checkpoints and videos, plus ~3 GB of encoded prefixes shared by the variants
 PREFIX_CACHE = "prefix_cache"  # removed once every variant is trained
 
-# Seconds measured on the reference machine (2 cores, nothing else running; the machine's speed varies by
-# ~10%), for the plan and its estimates. The first training run encodes every frame's frozen prefix before
-# its steps and saves it (smolmem.training.prefill); the others read it back.
-RECORD_S_PER_EPISODE = {"CueRecall": 1.2, "PickPlace": 1.6}  # 2026-12-16: 1.05 / 1.5
-FRAMES_PER_EPISODE = {"CueRecall": 114, "PickPlace": 141}
-# Two datasets recorded in two processes (one keeps ~1.2 of the 2 cores busy): each at ~1.3x its time alone
-# (2026-12-16: 75 CueRecall in 109 s, 125 PickPlace in 206 s); beside a training run, ~0.4 of its time is added
-RECORD_BESIDE_ANOTHER = 1.3
-RECORD_BESIDE_TRAINING = 0.4
-TRAIN_START_S = 20
-PREFILL_S_PER_FRAME = 0.013
-PREFIX_SHARE_S_PER_FRAME = 0.0012  # writing the encoded prefixes, or reading them back
-STEP_S = {"smolmem": 0.37, "memory_off": 0.17}  # 1300-step runs: 0.414 / 0.223 and 0.374 / 0.173 (12-14), 0.356 / 0.170 (12-16)
-PERCEIVED_STEP_S = 0.20  # batch 32, memory off, one frame a sample (2026-12-16)
-PERCEPTION_RENDER_S_PER_LAYOUT = 0.0053
-PERCEPTION_STEP_S = 0.135  # batch 32, with the yaw window (2026-12-17: 1400 steps in 187 s)
-WORLD_MODEL_STEP_S = 0.45
-WORLD_MODEL_SLOWDOWN = 1.6
-EVAL_S_PER_EPISODE = {"CueRecall": 1.6, "PickPlace": 1.8}  # per worker; 2026-12-16: 30 in 22-24 s with 2
-OVERHEAD_S = 20  # report, plots, video concatenation
-
 BASE_ARGS = ["--policy.type=smolmem", "--policy.device=cpu", "--policy.push_to_hub=false"]
-VARIANTS = {"smolmem": ["--policy.use_memory=true"], "memory_off": ["--policy.use_memory=false"]}
-
-
-@dataclass
-class DemoPlan:
-    """How much the demo does; `plan_for` sizes it to a time budget."""
-
-    output: Path
-    # The tasks the memory-on and memory-off policies train and are evaluated on. PickPlace joins them only
-    # without `perceived`: from the images alone it stays at 0% in every run (docs/results.md).
-    tasks: tuple[str, ...] = ("CueRecall",)
-    # CueRecall gets three times PickPlace's demonstrations, recorded cue-cycled: each layout once per spot
-    # (25 layouts x K=3 cues), so that only the cue tells the target. With 30 layouts drawn at random the
-    # policy fits them by memorising layouts, and memory on and off both stay near chance (docs/results.md).
-    episodes: dict[str, int] = field(default_factory=lambda: {"CueRecall": 75, "PickPlace": 25})
-    cue_cycle: bool = True
-    # CueRecall alone: 800 steps show it about as many CueRecall samples as 1100 beside PickPlace's 30% of the
-    # frames; 1000 got 90 of 100 held-out seeds (docs/results.md)
-    steps: int = 800
-    # The world model's imagination made policy training ~60% slower on a 2-core CPU (Conveyor: 13.4 against
-    # 8.5 min, measured before its tokens were cached with the prefix), which does not fit the default 25
-    # minutes: on with --world-model.
-    world_model: bool = False
-    world_model_steps: int = 100
-    batch_size: int = 7  # x group 5 = 35 frames a step, about the cost of 8 x 4 (memory reads grow with G)
-    group_size: int = 5
-    eval_episodes: int = 30
-    eval_workers: int = 2
-    videos: int = 1
-    budget_minutes: float | None = None
-    quick: bool = False
-    variants: list[str] = field(default_factory=lambda: list(VARIANTS))
-    # PickPlace on pixels (the `perceived` variant): its own layout-labelled PickPlace demonstrations, a policy
-    # told the layout (the cube's position and yaw, the goal's position), and the perception that sees it.
-    # `perceived_ignore` holds told values at their mean (the yaw, for a perception that cannot see it).
-    perceived: bool = True
-    perceived_episodes: int = 100
-    perceived_steps: int = 1600
-    perceived_batch_size: int = 32
-    perceived_ignore: list[str] = field(default_factory=list)
-    perceived_prefix_every: int = 2  # the prefill encodes every other frame; the one between reuses it (33 ms)
-    perception_layouts: int = 4000
-    # 1000 steps: 0.73 cm and 4.8 deg, the policy 76/100 on pixels; 1400 gave 0.62 cm, 4.9 deg and 78/100 but
-    # took the demo to 25:22 in a slow hour (docs/results.md)
-    perception_steps: int = 1000
-    perception_batch_size: int = 32
-
-    def record_task(self) -> str:
-        """RecordConfig's task string: the tasks' turns in the ratio of their episode counts."""
-        g = math.gcd(*(self.episodes[t] for t in self.tasks))
-        return ",".join(f"{t}:{self.episodes[t] // g}" for t in self.tasks)
-
-    def estimate_s(self) -> dict[str, float]:
-        record = sum(RECORD_S_PER_EPISODE[t] * self.episodes[t] for t in self.tasks)
-        frames = sum(FRAMES_PER_EPISODE[t] * self.episodes[t] for t in self.tasks)
-        train = {v: TRAIN_START_S + (PREFILL_S_PER_FRAME if i == 0 else 0) * frames
-                 + PREFIX_SHARE_S_PER_FRAME * frames + STEP_S[v] * self.steps for i, v in enumerate(self.variants)}
-        evals = sum(EVAL_S_PER_EPISODE[t] * self.eval_episodes for t in self.tasks) * len(self.variants)
-        wm = WORLD_MODEL_STEP_S * self.world_model_steps if self.world_model else 0.0
-        factor = WORLD_MODEL_SLOWDOWN if self.world_model else 1.0
-        perceived = {}
-        if self.perceived:
-            n = self.perceived_episodes
-            # the CueRecall recording is slowed by the PickPlace one beside it; what the PickPlace one still
-            # has to do after it, it does beside the first training run, which it slows by less
-            record *= RECORD_BESIDE_ANOTHER
-            rest = RECORD_S_PER_EPISODE["PickPlace"] * RECORD_BESIDE_ANOTHER * n - record
-            record += RECORD_BESIDE_TRAINING * max(0.0, rest)
-            perceived = {"perception": PERCEPTION_RENDER_S_PER_LAYOUT * self.perception_layouts
-                         + PERCEPTION_STEP_S * self.perception_steps,
-                         f"train {PERCEIVED}": TRAIN_START_S + PREFILL_S_PER_FRAME * FRAMES_PER_EPISODE["PickPlace"] * n
-                         / self.perceived_prefix_every + PERCEIVED_STEP_S * self.perceived_steps}
-            evals += EVAL_S_PER_EPISODE["PickPlace"] * self.eval_episodes
-        return {"record": record, "world_model": wm, **{f"train {v}": s * factor for v, s in train.items()},
-                **perceived, "evaluate": evals / max(1, self.eval_workers), "overhead": OVERHEAD_S}
-
-    def runs(self) -> list[tuple[str, str]]:
-        """(variant, task) of every evaluation, in the report's order."""
-        pairs = [(v, t) for v in self.variants for t in self.tasks]
-        return pairs + ([(PERCEIVED, "PickPlace")] if self.perceived else [])
-
-
-def plan_for(output: Path, budget_minutes: float | None = None, quick: bool = False,
-             world_model: bool = False, perceived: bool = True) -> DemoPlan:
-    """The default plan (~25 min here), a few-minute smoke run (`quick`), or one scaled to a budget. Without
-    `perceived`, PickPlace is learned from images by the memory-on and memory-off policies, beside CueRecall."""
-    tasks = ("CueRecall",) if perceived else ("CueRecall", "PickPlace")
-    if quick:
-        return DemoPlan(output=output, tasks=tasks, episodes={"CueRecall": 3, "PickPlace": 1}, steps=8,
-                        world_model=world_model, world_model_steps=4, batch_size=2, eval_episodes=2, eval_workers=2,
-                        quick=True, perceived_episodes=2, perceived_steps=4, perceived_batch_size=4,
-                        perception_layouts=24, perception_steps=3, perception_batch_size=8, perceived=perceived)
-    plan = DemoPlan(output=output, tasks=tasks, world_model=world_model, perceived=perceived,
-                    steps=DemoPlan.steps if perceived else 1300)  # images-only: CueRecall shares the steps
-    if budget_minutes is None:
-        return plan
-    if budget_minutes < 5:
-        raise SmolMemError(f"--budget-minutes {budget_minutes:g} is too short for a real run: use at least 5, "
-                           "or --quick for a smoke test")
-    scale = budget_minutes * 60 / sum(plan.estimate_s().values())
-    plan.budget_minutes = budget_minutes
-    layouts = max(4, min(100, round(25 * scale ** 0.5)))
-    plan.episodes = {"CueRecall": 3 * layouts, "PickPlace": layouts}
-    plan.eval_episodes = max(10, min(100, round(30 * scale ** 0.5)))
-    plan.perceived_episodes = max(10, min(250, round(plan.perceived_episodes * scale ** 0.5)))
-    plan.perceived_steps = max(100, round(plan.perceived_steps * scale))
-    plan.perception_layouts = max(500, min(8000, round(plan.perception_layouts * scale)))
-    plan.perception_steps = max(100, round(plan.perception_steps * scale))
-    per_step = sum(STEP_S[v] for v in plan.variants) * (WORLD_MODEL_SLOWDOWN if world_model else 1.0)
-    fixed = sum(plan.estimate_s().values()) - per_step * plan.steps  # everything but the training steps
-    plan.steps = max(50, int((budget_minutes * 60 - fixed) / per_step))
-    return plan
 
 
 def _record_child(cfg, done, errors) -> None:
@@ -241,6 +107,11 @@ class BackgroundRecording:
         return {"episodes": info["total_episodes"], "frames": info["total_frames"]}
 
 
+def _settings(plan: dict) -> dict:
+    """What a resumed demo must match: the plan without the machine it ran on."""
+    return {k: v for k, v in plan.items() if k != "numeric_path"}
+
+
 class Demo:
     """Runs the stages of a plan in order, skipping the ones `demo_state.json` marks done."""
 
@@ -250,7 +121,7 @@ class Demo:
         self.say = say
         self.state_path = self.out / STATE_FILE
         self.state = json.loads(self.state_path.read_text()) if self.state_path.is_file() else {}
-        if self.state.get("plan") and self.state["plan"] != self._plan_dict():
+        if self.state.get("plan") and _settings(self.state["plan"]) != _settings(self._plan_dict()):
             raise SmolMemError(f"{self.out} holds a demo with other settings ({self.state_path}): re-run with the "
                                "same options to resume it, or choose another --output")
 
@@ -452,7 +323,8 @@ class Demo:
 
         self.preflight()
         est = self.plan.estimate_s()
-        self.say(f"smolmem demo -> {self.out}  (estimated {sum(est.values()) / 60:.0f} min on a 2-core CPU: "
+        self.say(f"smolmem demo -> {self.out}  (estimated {sum(est.values()) / 60:.0f} min with the {self.plan.numeric_path} "
+                 f"path, timed on a {self.plan.seconds.machine}: "
                  + ", ".join(f"{k} {v / 60:.1f}" for k, v in est.items()) + " min)")
         recording = self.start_recording_perceived()
         try:

@@ -3,26 +3,18 @@
 from __future__ import annotations
 
 import json
-import os
-import platform
 from pathlib import Path
 
 from smolmem.evaluate.plots import plot_losses, plot_success
+from smolmem.numerics import choose_path
 from smolmem.training.lerobot_runs import read_loss_curve
 
 CUE_SPOTS = 3  # CueRecall's default K: chance is 1/K
 
 
 def hardware() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{cpu}, {os.cpu_count()} cores, no GPU used"
+    path = choose_path()
+    return f"{path.cpu.model}, {path.cpu.cores} cores ({path.cpu.isa}), {path.dtype} numeric path, no GPU used"
 
 
 def collect_results(out: Path, state: dict) -> dict:

@@ -128,7 +128,9 @@ class SmolMemConfig(PreTrainedConfig):
 
     # CPU inference: torch threads (None leaves torch's default); bf16 weights for backbone and expert.
     cpu_threads: int | None = None
-    inference_dtype: str = "float32"  # "bfloat16" applies set_inference_dtype when the policy is loaded for eval
+    # "bfloat16" applies set_inference_dtype when the policy is loaded for eval; "auto" does so only on a CPU with
+    # native bf16 (smolmem.numerics) and stays float32 elsewhere, where bf16 is emulated and far slower.
+    inference_dtype: str = "float32"
 
     checkpoint_format: int = CHECKPOINT_FORMAT
 
@@ -166,8 +168,8 @@ class SmolMemConfig(PreTrainedConfig):
             raise ValueError("--policy.memory_fusion must be 'gate' or 'add'")
         if self.training_stage not in ("world_model", "policy"):
             raise ValueError("--policy.training_stage must be 'world_model' or 'policy'")
-        if self.inference_dtype not in ("float32", "bfloat16"):
-            raise ValueError("--policy.inference_dtype must be 'float32' or 'bfloat16'")
+        if self.inference_dtype not in ("auto", "float32", "bfloat16"):
+            raise ValueError("--policy.inference_dtype must be 'auto', 'float32' or 'bfloat16'")
         if self.training_stage == "world_model" and not self.use_world_model:
             raise ValueError("training_stage=world_model needs use_world_model=true")
 

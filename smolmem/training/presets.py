@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from smolmem.errors import SmolMemError
+from smolmem.numerics import CpuReport, choose_path
 
 PRESETS: dict[str, list[str]] = {
     # The CPU recipe the demo trains, measured on a 2-core machine (docs/results.md): nano at 128 px (the
-    # stride-16 8x8 grid), 2 language-model layers, frozen connector with cached prefixes, bf16 autocast,
+    # stride-16 8x8 grid), 2 language-model layers, frozen connector with cached prefixes, bf16 autocast where
+    # the CPU has native bf16 and fp32 elsewhere (`preset_args` adds it; smolmem.numerics),
     # groups of 5 frames 25 apart (a 100-frame span: every frame of a CueRecall demonstration after the
     # release still has the cue in its group), a 50-action chunk every 25 steps with a memory write at each
     # (matching the training groups).
@@ -14,7 +16,7 @@ PRESETS: dict[str, list[str]] = {
         "--policy.backbone=nano", "--policy.image_size=128", "--policy.vlm_layers=2",
         "--policy.memory_group_size=5", "--policy.memory_group_stride=25", "--policy.n_action_steps=25",
         "--policy.observe_every=25", "--policy.cache_vision_features=true", "--policy.freeze_connector=true",
-        "--policy.use_amp=true", "--policy.inference_dtype=bfloat16", "--policy.optimizer_lr=4e-4",
+        "--policy.inference_dtype=auto", "--policy.optimizer_lr=4e-4",
         "--policy.scheduler_decay_lr=4e-5", "--num_workers=1",
     ],
     # The full-size backbone on one consumer GPU: SmolVLM2-500M frozen, 16 of 32 layers, 512 px, bf16 autocast,
@@ -28,9 +30,17 @@ PRESETS: dict[str, list[str]] = {
 }
 
 
-def preset_args(name: str | None) -> list[str]:
+CPU_PRESETS = ("nano-cpu",)  # their training autocast follows the CPU's numeric path
+
+
+def preset_args(name: str | None, cpu: CpuReport | None = None) -> list[str]:
+    """The preset's arguments; a CPU preset trains under bf16 autocast only on a CPU with native bf16
+    (`cpu`: this machine's report by default)."""
     if name is None:
         return []
     if name not in PRESETS:
         raise SmolMemError(f"unknown preset {name!r}: choose one of {', '.join(PRESETS)}")
-    return list(PRESETS[name])
+    args = list(PRESETS[name])
+    if name in CPU_PRESETS:
+        args.append(f"--policy.use_amp={str(choose_path(cpu).bf16).lower()}")
+    return args
