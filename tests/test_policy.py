@@ -379,8 +379,9 @@ def test_frozen_connector_caches_whole_prefixes_and_keeps_the_loss(monkeypatch):
     batch = train_batch(policy)
     batch["index"] = torch.tensor([110, 220])
     calls = []
-    original = policy.model.backbone.lm.forward
-    monkeypatch.setattr(policy.model.backbone.lm, "forward", lambda *a, **k: calls.append(1) or original(*a, **k))
+    first_layer = policy.model.backbone.lm.layers[0]  # runs once per language-model pass
+    original = first_layer.forward
+    monkeypatch.setattr(first_layer, "forward", lambda *a, **k: calls.append(1) or original(*a, **k))
     torch.manual_seed(1)
     first, _ = policy.forward(batch)
     assert len(calls) == 1 and len(policy._prefix_cache) == 6  # 2 samples x 3 frames, one LM pass

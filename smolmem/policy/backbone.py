@@ -51,6 +51,56 @@ def grid_positions(side: int = 8, frequencies: int = 4) -> Tensor:
     return torch.cat([cols, rows], dim=-1).reshape(side * side, -1)
 
 
+def prefix_pass(lm: nn.Module, embeds: Tensor, mask: Tensor, last: Tensor) -> tuple[list[tuple[Tensor, Tensor]], Tensor]:
+    """Every kept layer's prefix keys/values (B, kv_heads, T, head_dim) and the final hidden state of position
+    `last` of each row (B, hidden), for a Llama decoder.
+
+    The expert reads only keys and values, so the top layer needs its K/V projections over the prefix and its
+    whole computation (attention, MLP) for one token, the cognitive one: for the CPU preset's 2 kept layers that
+    is about 45% less language-model compute than the plain forward. Equal to `lm(...)` up to float rounding.
+    Other decoders take the plain forward.
+    """
+    from transformers import LlamaModel
+
+    if not isinstance(lm, LlamaModel) or lm.config.num_hidden_layers < 1:
+        out = lm(inputs_embeds=embeds, attention_mask=mask.long(), use_cache=True)
+        cache = out.past_key_values
+        return ([(layer.keys, layer.values) for layer in cache.layers[:lm.config.num_hidden_layers]],
+                out.last_hidden_state[torch.arange(embeds.shape[0], device=embeds.device), last])
+    from transformers.cache_utils import DynamicCache
+    from transformers.masking_utils import create_causal_mask
+    from transformers.models.llama.modeling_llama import apply_rotary_pos_emb
+
+    b, t, _ = embeds.shape
+    cache = DynamicCache(config=lm.config)
+    positions = torch.arange(t, device=embeds.device)[None]
+    causal = create_causal_mask(config=lm.config, inputs_embeds=embeds, attention_mask=mask.long(),
+                                past_key_values=cache, position_ids=positions)
+    cos, sin = lm.rotary_emb(embeds, position_ids=positions)
+    layers = lm.layers[:lm.config.num_hidden_layers]
+    h = embeds
+    for layer in layers[:-1]:
+        h = layer(h, attention_mask=causal, position_embeddings=(cos, sin), position_ids=positions,
+                  past_key_values=cache, use_cache=True)
+    layer_kv = [(cache.layers[i].keys, cache.layers[i].values) for i in range(len(layers) - 1)]
+    top = layers[-1]
+    attn = top.self_attn
+    x = top.input_layernorm(h)
+    k = attn.k_proj(x).view(b, t, -1, attn.head_dim).transpose(1, 2)
+    v = attn.v_proj(x).view(b, t, -1, attn.head_dim).transpose(1, 2)
+    _, k = apply_rotary_pos_emb(k, k, cos, sin)
+    layer_kv.append((k, v))
+    rows = torch.arange(b, device=embeds.device)
+    q = attn.q_proj(x[rows, last][:, None]).view(b, 1, -1, attn.head_dim).transpose(1, 2)
+    q, _ = apply_rotary_pos_emb(q, q, cos[0, last][:, None], sin[0, last][:, None])
+    seen = mask.bool() & (torch.arange(t, device=embeds.device)[None] <= last[:, None])  # causal, no padding
+    o = F.scaled_dot_product_attention(q, k, v, attn_mask=seen[:, None, None], scale=attn.scaling,
+                                       enable_gqa=True)
+    h_last = h[rows, last] + attn.o_proj(o.transpose(1, 2).reshape(b, -1))
+    h_last = h_last + top.mlp(top.post_attention_layernorm(h_last))
+    return layer_kv, lm.norm(h_last)
+
+
 class Backbone(nn.Module, abc.ABC):
     """Shared prefix logic; subclasses provide `vision_features`, `connector`, `lm` and `tokenizer`."""
 
@@ -147,11 +197,8 @@ class Backbone(nn.Module, abc.ABC):
         embeds = torch.cat([tokens.flatten(1, 2), state_token[:, None], lang], dim=1)
         vis_mask = camera_mask[:, :, None].expand(b, c, TOKENS_PER_FRAME).reshape(b, -1)
         mask = torch.cat([vis_mask, torch.ones(b, 1, dtype=torch.bool, device=embeds.device), lang_mask.bool()], 1)
-        out = self.lm(inputs_embeds=embeds.to(self.lm_dtype), attention_mask=mask.long(), use_cache=True)
-        cache = out.past_key_values
-        layer_kv = [(cache.layers[i].keys, cache.layers[i].values) for i in range(self.num_layers)]
         last = c * TOKENS_PER_FRAME + lang_mask.long().sum(1)  # last instruction token (or the state token)
-        cognitive = out.last_hidden_state[torch.arange(b, device=embeds.device), last]
+        layer_kv, cognitive = prefix_pass(self.lm, embeds.to(self.lm_dtype), mask, last)
         return PrefixEncoding(layer_kv, mask, features, camera_mask, cognitive.float(), fine_features=fine)
 
     def _both_grids(self, images: Tensor) -> tuple[Tensor, Tensor]:

@@ -13,6 +13,9 @@ import logging
 import os
 from pathlib import Path
 
+import torch
+from torch import nn
+
 from smolmem.errors import SmolMemError
 
 logger = logging.getLogger(__name__)
@@ -44,7 +47,34 @@ def load_efficientnet_lite0():
     for attr in ("_fc", "_dropout"):
         if hasattr(model, attr):
             delattr(model, attr)  # classifier head is unused
+    fold_for_inference(model.eval())
     return model
+
+
+# (convolution, the batch norm after it) in EfficientNet's stem, head and MBConv blocks
+_CONV_BN = (("_conv_stem", "_bn0"), ("_conv_head", "_bn1"), ("_expand_conv", "_bn0"), ("_depthwise_conv", "_bn1"),
+            ("_project_conv", "_bn2"))
+
+
+@torch.no_grad()
+def fold_for_inference(model: nn.Module) -> None:
+    """Fold each batch norm (running statistics: the tower is frozen) into the convolution before it, and move
+    symmetric "same" padding into the convolution, so a frame costs convolutions and ReLU6 only. On a CPU the
+    separate batch-norm and padding passes took about 40% of the tower's time (benchmarks/cpu_numerics.py)."""
+    for module in [model, *model.modules()]:
+        for conv_name, bn_name in _CONV_BN:
+            conv, bn = getattr(module, conv_name, None), getattr(module, bn_name, None)
+            if not isinstance(conv, nn.Conv2d) or not isinstance(bn, nn.BatchNorm2d):
+                continue
+            scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+            bias = conv.bias if conv.bias is not None else torch.zeros_like(bn.running_mean)
+            conv.weight.copy_(conv.weight * scale.view(-1, 1, 1, 1))
+            conv.bias = nn.Parameter(bn.bias + (bias - bn.running_mean) * scale, requires_grad=False)
+            setattr(module, bn_name, nn.Identity())
+            pad = getattr(conv, "static_padding", None)
+            if isinstance(pad, nn.ZeroPad2d) and len(set(pad.padding)) == 1:  # left = right = top = bottom
+                conv.padding = (pad.padding[0], pad.padding[0])
+                conv.static_padding = nn.Identity()
 
 
 def load_smollm2_tokenizer():
