@@ -25,7 +25,7 @@ import sys
 import time
 from pathlib import Path
 
-from smolmem.numerics import machine_record
+from smolmem.numerics import choose_path, machine_record
 
 ROWS = [  # name, policy, image size, precision
     ("smolvla-512-fp32", "smolvla", 512, "fp32"),
@@ -134,13 +134,17 @@ def main() -> None:
                    help="folder with SmolVLM2-500M's config.json and processor/tokenizer files")
     p.add_argument("--repeats", type=int, default=7)
     p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--rows", default=",".join(r[0] for r in ROWS), help="comma-separated subset of rows")
+    p.add_argument("--rows", default=None,
+                   help="comma-separated subset of rows (default: fp32, and bf16 where this CPU has native bf16)")
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/policy_latency.json"))
     p.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = p.parse_args()
     if not (Path(args.vlm_arch) / "config.json").is_file():
         sys.exit(f"no SmolVLM2 architecture folder at {args.vlm_arch} (pass --vlm-arch)")
     rows = {r[0]: r for r in ROWS}
+    if args.rows is None:  # both policies on their best path here; emulated bf16 takes minutes per chunk
+        native = choose_path().bf16
+        args.rows = ",".join(r[0] for r in ROWS if r[3] == "fp32" or native)
     if args.worker:
         print(json.dumps(worker(*rows[args.worker], str(Path(args.vlm_arch).resolve()), args.repeats, args.threads)))
         return

@@ -173,3 +173,29 @@ def test_a_video_shorter_than_its_episode_is_named_not_a_decoder_traceback(cue_d
     ds = LeRobotDataset(cue_dataset.repo_id, root=root)
     with pytest.raises(SmolMemError, match=f"episode {len(df) - 1}: cannot decode .*record the episodes again"):
         prefill_prefix_cache(policy, ds, pre)
+
+
+def test_metric_lines_carry_exact_steps_past_a_thousand(monkeypatch):
+    """The progress bar and the loss curve read lerobot-train's metric lines: 1250 must not read as 1000."""
+    from lerobot.utils import logging_utils
+    from lerobot.utils.logging_utils import AverageMeter, MetricsTracker
+
+    from smolmem.training.lerobot_runs import parse_loss_line
+    from smolmem.training.prefill import exact_metric_lines
+
+    monkeypatch.setattr(logging_utils, "format_big_number", logging_utils.format_big_number)  # restored after
+    tracker = MetricsTracker(8, 1000, 10, {"loss": AverageMeter("loss", ":.3f")}, initial_step=1249)
+    tracker.loss = 0.25
+    tracker.step()
+    assert parse_loss_line(str(tracker)) == (1000, 0.25)  # lerobot's own "step:1K"
+    exact_metric_lines()
+    assert parse_loss_line(str(tracker)) == (1250, 0.25)
+
+
+def test_freed_memory_is_kept_where_glibc_allows_it():
+    import platform
+
+    from smolmem.numerics.allocator import keep_freed_memory
+
+    assert keep_freed_memory() is (platform.system() == "Linux" and platform.libc_ver()[0] == "glibc")
+    assert keep_freed_memory() is keep_freed_memory()  # once, then a no-op

@@ -41,7 +41,10 @@ def add_parser(sub) -> None:
     p.add_argument("--n-action-steps", type=int, default=None,
                    help="actions executed from each predicted chunk before the next is predicted (default: the "
                         "checkpoint's n_action_steps; at most its chunk_size)")
-    p.add_argument("--bf16", action="store_true", help="SmolMem: bf16 inference (--policy.inference_dtype=bfloat16)")
+    p.add_argument("--dtype", choices=("auto", "float32", "bfloat16"), default=None,
+                   help="SmolMem inference dtype (default: the checkpoint's; nano-cpu checkpoints say auto, which is "
+                        "bfloat16 only on a CPU with native bf16: `smolmem info` shows this CPU's path)")
+    p.add_argument("--bf16", action="store_true", help="the same as --dtype bfloat16")
     p.set_defaults(func=cmd_eval)
 
 
@@ -58,7 +61,8 @@ def task_id(task: str, robot: str) -> str:
 
 
 def _overrides(args) -> dict:
-    overrides = {"inference_dtype": "bfloat16"} if args.bf16 else {}
+    dtype = "bfloat16" if args.bf16 else args.dtype
+    overrides = {"inference_dtype": dtype} if dtype else {}
     if args.n_action_steps is not None:
         if args.n_action_steps < 1:
             raise SmolMemError("--n-action-steps must be at least 1")

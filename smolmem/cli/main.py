@@ -50,6 +50,9 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(message)s")
     if not args.verbose:
         _quiet_libraries()
+    from smolmem.numerics.allocator import keep_freed_memory
+
+    keep_freed_memory()  # the in-process stages (perception training, evaluation) allocate the same way
     try:
         return int(args.func(args) or 0)
     except SmolMemError as err:

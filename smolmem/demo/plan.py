@@ -52,10 +52,13 @@ BF16_SECONDS = StageSeconds(
     prefix_share_per_frame=0.0012, step={"smolmem": 0.37, "memory_off": 0.17}, perceived_step=0.20,
     perception_render_per_layout=0.0053, perception_step=0.135, world_model_step=0.45, world_model_slowdown=1.6,
     eval_per_episode={"CueRecall": 1.6, "PickPlace": 1.8}, overhead=20)
-# benchmarks/results/demo_default_fp32_avx2.json
+# benchmarks/results/demo_default_fp32_avx2.json (the world model's step is the bf16 one scaled by the policy steps'
+# ratio: not measured on this kind of machine)
 FP32_SECONDS = replace(
-    BF16_SECONDS, machine="2-core AMD EPYC, AVX2 only (fp32)", record_per_episode={"CueRecall": 2.0, "PickPlace": 2.6},
-    prefill_per_frame=0.056, step={"smolmem": 1.4, "memory_off": 0.6}, perceived_step=0.7, world_model_step=1.2)
+    BF16_SECONDS, machine="2-core AMD EPYC, AVX2 only (fp32)", record_per_episode={"CueRecall": 2.0, "PickPlace": 2.4},
+    prefill_per_frame=0.033, step={"smolmem": 1.3, "memory_off": 0.53}, perceived_step=0.51,
+    perception_render_per_layout=0.015, perception_step=0.21, world_model_step=1.6,
+    eval_per_episode={"CueRecall": 2.7, "PickPlace": 2.8})
 SECONDS = {BF16: BF16_SECONDS, "float32": FP32_SECONDS}
 
 

@@ -214,9 +214,26 @@ def prefill_for_training(policy: Any, dataset: Any, preprocessor: Callable[[dict
                 logger.warning(f"prefill: could not save the prefix cache to {shared} ({err.strerror})")
 
 
+def _exact_number(num: float, precision: int = 0) -> str:
+    """lerobot's format_big_number without the K/M suffixes."""
+    return f"{num:.{precision}f}"
+
+
+def exact_metric_lines() -> None:
+    """lerobot-train writes "step:1K" for every step from 1000 to 1499 (and "2K" from 1500); smolmem's progress
+    bars and loss curves read the steps from those lines, so in its runs they carry exact counts."""
+    from lerobot.utils import logging_utils
+
+    logging_utils.format_big_number = _exact_number
+
+
 def main() -> None:
     from lerobot.scripts import lerobot_train
 
+    from smolmem.numerics.allocator import keep_freed_memory
+
+    keep_freed_memory()
+    exact_metric_lines()
     seen: dict[str, Any] = {}
     make_datasets, make_policy, make_processors = (lerobot_train.make_train_eval_datasets, lerobot_train.make_policy,
                                                    lerobot_train.make_pre_post_processors)
