@@ -45,7 +45,7 @@ class StageSeconds:
     overhead: float  # report, plots, video concatenation
 
 
-# benchmarks/results/demo_default_2026_12_17.json and the runs before it
+# the Xeon's default demo runs in benchmarks/results/ (demo_default_*.json)
 BF16_SECONDS = StageSeconds(
     machine="2-core Intel Xeon with AMX (bf16)", record_per_episode={"CueRecall": 1.2, "PickPlace": 1.6},
     record_beside_another=1.3, record_beside_training=0.4, train_start=20, prefill_per_frame=0.013,

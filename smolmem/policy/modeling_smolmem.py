@@ -66,7 +66,6 @@ class SmolMemPolicy(PreTrainedPolicy):
         self._feature_cache = FrameCache(config.max_cached_frames)  # frame -> frozen vision features
         self._prefix_cache = FrameCache(config.max_cached_frames)  # frame -> whole prefix (frozen connector)
         self._bf16 = False
-        self._dtype_applied = False
         if config.use_amp and str(config.device or "cpu").startswith("cpu"):
             warn_slow_bf16("--policy.use_amp=true (bf16 autocast)")
         if config.world_model_path and load_world_model:  # a saved stage-2 checkpoint carries its world model
@@ -323,15 +322,17 @@ class SmolMemPolicy(PreTrainedPolicy):
     def _apply_inference_dtype(self) -> None:
         """`--policy.inference_dtype` takes effect at the first inference call in eval mode; `auto` is bf16 only
         on a CPU with native bf16 (on another device it stays float32)."""
-        if self.training or self._bf16 or self._dtype_applied:
+        if self.training or self._bf16:
             return
-        self._dtype_applied = True
         requested = self.config.inference_dtype
-        on_cpu = self.model.expert.action_in.weight.device.type == "cpu"
-        if requested == "auto" and not on_cpu:
+        if requested == "auto" and not self._on_cpu:
             return
         if resolve_dtype(requested) == BF16:
             self.set_inference_dtype(torch.bfloat16)
+
+    @property
+    def _on_cpu(self) -> bool:
+        return self.model.expert.action_in.weight.device.type == "cpu"
 
     def train(self, mode: bool = True):
         super().train(mode)
@@ -339,8 +340,6 @@ class SmolMemPolicy(PreTrainedPolicy):
             logger.warning("training after bf16 inference: the action expert goes back to float32")
             self.model.expert.float()
             self._bf16 = False
-        if mode:
-            self._dtype_applied = False
         return self
 
     @torch.no_grad()
@@ -383,7 +382,7 @@ class SmolMemPolicy(PreTrainedPolicy):
 
         For deployment; train in fp32 (or with LeRobot's `--policy.use_amp`)."""
         dtype = getattr(torch, dtype) if isinstance(dtype, str) else dtype
-        if dtype == torch.bfloat16 and self.model.expert.action_in.weight.device.type == "cpu":
+        if dtype == torch.bfloat16 and self._on_cpu:
             warn_slow_bf16("bf16 inference (--policy.inference_dtype=bfloat16)")
         for module in self.model.backbone.frozen_modules():
             module.to(dtype)
