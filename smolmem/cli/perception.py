@@ -1,4 +1,5 @@
-"""`smolmem perception train`: a layout perception from twin renders (where the named object and its goal are)."""
+"""`smolmem perception label | train | attach`: a layout perception (where the named object and its goal are),
+learnt from a recording's own kinematics or from twin renders, and made part of a policy's checkpoint."""
 
 from __future__ import annotations
 
@@ -8,8 +9,16 @@ from smolmem.errors import SmolMemError
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("perception", help="layout perception: see where the object and goal are (twin-trained)")
+    p = sub.add_parser("perception", help="layout perception: see where the object and goal are")
     s = p.add_subparsers(dest="perception_command", required=True, metavar="SUBCOMMAND")
+    lb = s.add_parser("label", help="label a pick-and-place recording with where the gripper closed and opened",
+                      description="Reads each episode's joints and gripper command, finds where the gripper closed on "
+                                  "the object and opened over the goal, and writes a copy of the dataset whose "
+                                  "observation.environment_state holds those points (forward kinematics of the "
+                                  "arm: no simulator state; any the dataset had is dropped).")
+    _dataset_args(lb)
+    lb.add_argument("--out-root", type=Path, required=True, help="folder of the labelled copy (must not exist)")
+    lb.set_defaults(func=cmd_label)
     tr = s.add_parser("train", help="render labelled first frames of a twin task and train a layout perception",
                       description="Resets the twin on --layouts seeds, renders the first frame, labels it with the "
                                   "simulator's layout (the named object's position and yaw, the goal's position) "
@@ -27,7 +36,53 @@ def add_parser(sub) -> None:
     tr.add_argument("--cameras", default="top,wrist", help="comma-separated twin cameras (default top,wrist)")
     tr.add_argument("--image-size", type=int, default=128, help="twin camera resolution (default 128)")
     tr.add_argument("--output", type=Path, required=True, help="output folder")
+    tr.add_argument("--dataset-root", type=Path, default=None,
+                    help="learn from this recording's first frames, labelled by the arm's kinematics, instead of "
+                         "twin renders labelled by the simulator")
+    tr.add_argument("--repo-id", default=None, help="with --dataset-root: the dataset's id (informative)")
+    tr.add_argument("--calibrated", action="store_true",
+                    help="with --dataset-root: the cameras' poses are known (the twin's rig), so the keypoints are "
+                         "taught where the grasp and release points appear and the top camera places them by "
+                         "geometry")
+    tr.add_argument("--frames-per-episode", type=int, default=8,
+                    help="with --dataset-root: frames read before each grasp (default 8, every 4th)")
     tr.set_defaults(func=cmd_train)
+    at = s.add_parser("attach", help="make a perception part of a policy told the layout: one checkpoint on pixels",
+                      description="Writes a copy of a SmolMem checkpoint trained with --policy.use_environment_state"
+                                  "=true that carries the perception: when no environment state is given (lerobot-"
+                                  "eval on a twin that renders pixels only, a real arm), it perceives the layout "
+                                  "in the first frame of each episode.")
+    at.add_argument("--policy", type=Path, required=True, help="the policy's pretrained_model folder")
+    at.add_argument("--perception", type=Path, required=True, help="a perception's model folder")
+    at.add_argument("--output", type=Path, required=True, help="the new checkpoint folder (must not exist)")
+    at.set_defaults(func=cmd_attach)
+
+
+def _dataset_args(p) -> None:
+    p.add_argument("--repo-id", default="local/dataset", help="dataset id, USER/NAME")
+    p.add_argument("--root", type=Path, required=True, help="dataset folder")
+    p.add_argument("--robot", default="so101", help="the arm that recorded it: so101 or so100 (default so101)")
+
+
+def cmd_label(args) -> int:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from smolmem.perception.kinematic import write_kinematic_dataset
+
+    if not (args.root / "meta" / "info.json").is_file():
+        raise SmolMemError(f"{args.root} is not a LeRobot dataset (no meta/info.json)")
+    out = write_kinematic_dataset(LeRobotDataset(args.repo_id, root=args.root), args.out_root, args.robot.lower())
+    print(f"labelled {out.meta.total_episodes} episodes: {args.out_root}")
+    return 0
+
+
+def cmd_attach(args) -> int:
+    from smolmem.perception.attach import attach_to_checkpoint
+
+    out = attach_to_checkpoint(args.policy, args.perception, args.output)
+    print(f"checkpoint with its own perception: {out}")
+    print(f"  lerobot-eval --policy.path={out} --env.type=smolmem --env.task=SO101PickPlace-v0")
+    return 0
 
 
 def cmd_train(args) -> int:
@@ -36,13 +91,15 @@ def cmd_train(args) -> int:
 
     if args.task not in TASKS:
         raise SmolMemError(f"unknown task {args.task!r}: choose one of {sorted(TASKS)}")
-    for name in ("layouts", "val_layouts", "steps", "batch_size"):
+    for name in ("layouts", "val_layouts", "steps", "batch_size", "frames_per_episode"):
         if getattr(args, name) < 1:
             raise SmolMemError(f"--{name.replace('_', '-')} must be at least 1")
     spec = PerceptionTrainSpec(output_dir=args.output, task=args.task, robot=args.robot.lower(),
                                layouts=args.layouts, val_layouts=args.val_layouts, steps=args.steps,
                                batch_size=args.batch_size, lr=args.lr, cameras=args.cameras.split(","),
-                               image_size=args.image_size, eval_every=max(1, min(250, args.steps)))
+                               image_size=args.image_size, eval_every=max(1, min(250, args.steps)),
+                               dataset_root=args.dataset_root, dataset_repo_id=args.repo_id,
+                               calibrated_cameras=args.calibrated, frames_per_episode=args.frames_per_episode)
     report = train_layout_perception(spec)
     print(f"{'held-out RMS':<22}{'object x / y (cm)':>20}{'yaw (deg)':>11}{'goal x / y (cm)':>18}")
     for name in ("held_out", "training_fit", "predicting_the_mean"):

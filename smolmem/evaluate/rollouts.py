@@ -78,7 +78,8 @@ def resolve_inputs(spec: EvalSpec, policy_cfg) -> EvalSpec:
                             else list(CAMERAS))
     size = spec.image_size or (int(next(iter(visual.values())).shape[-1]) if visual else 128)
     env_state = spec.environment_state
-    if env_state is None and "observation.environment_state" in policy_cfg.input_features:
+    sees_itself = bool(getattr(policy_cfg, "layout_perception", None))  # its own perception: pixels only
+    if env_state is None and "observation.environment_state" in policy_cfg.input_features and not sees_itself:
         env_state = getattr(policy_cfg, "environment_state_kind", None) or "live"
     return replace(spec, cameras=cams, image_size=size, environment_state=env_state)
 

@@ -1,4 +1,5 @@
-"""Labelled first frames from a twin: reset on each seed, render the cameras, read the layout from the simulator."""
+"""Labelled first frames: from a twin (reset on each seed, render the cameras, read the layout from the simulator),
+or from a recorded dataset (its episodes' first frames, labelled by the arm's kinematics: `kinematic.py`)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from tqdm import tqdm
+
+from smolmem.errors import SmolMemError
 
 
 @dataclass
@@ -60,3 +63,40 @@ def render_layouts(task: str, robot: str, seeds: list[int], cameras: list[str], 
         env.close()
     return LayoutFrames(images=images, instructions=instructions, states=states, seeds=[int(s) for s in seeds],
                         image_points=points)
+
+
+def dataset_frames(dataset, layouts: dict[int, np.ndarray], cameras: list[str], kinematics=None,
+                   progress: bool = True, frames: dict[int, list[int]] | None = None) -> LayoutFrames:
+    """The first frame of each labelled episode of a LeRobotDataset (or the frames listed per episode in
+    `frames`, frame indices within it, all showing the layout before the grasp), with its kinematic layout
+    (`smolmem.perception.kinematic`). With `kinematics` (an ArmKinematics: a calibrated rig, the cameras' poses
+    known), also where the grasp and release points appear in each camera at that frame's arm pose."""
+    keys = {c: f"observation.images.{c}" for c in cameras}
+    missing = [k for k in keys.values() if k not in dataset.meta.features]
+    if missing:
+        have = sorted(k for k in dataset.meta.features if k.startswith("observation.images."))
+        raise SmolMemError(f"the perception reads {missing}; the dataset has {have}: pass --cameras with its "
+                           "camera names")
+    starts = dataset.meta.episodes["dataset_from_index"]
+    rows = [(ep, t) for ep in sorted(layouts) for t in ((frames or {}).get(ep) or [0])]
+    episodes = [ep for ep, _ in rows]
+    tasks = dataset.meta.episodes["tasks"]
+    images = {c: [] for c in cameras}
+    instructions: list[str] = []
+    points = {c: [] for c in cameras} if kinematics is not None else None
+    for ep, t in tqdm(rows, desc="read labelled frames", unit="frame", disable=not progress):
+        item = dataset[int(starts[ep]) + t]
+        for c, key in keys.items():
+            images[c].append((item[key].permute(1, 2, 0).numpy() * 255).round().clip(0, 255).astype(np.uint8))
+        task = tasks[ep]
+        instructions.append(task[0] if isinstance(task, list | tuple | np.ndarray) else str(task))
+        if points is not None:
+            kinematics.pose(item["observation.state"].numpy())
+            state = layouts[ep]
+            world = np.array([state[:3], [*state[4:6], 0.0]])
+            for c in cameras:
+                points[c].append(project(kinematics.model, kinematics.data, kinematics.handles.cameras[c], world))
+    return LayoutFrames(images={c: np.stack(v) for c, v in images.items()}, instructions=instructions,
+                        states=np.stack([layouts[e] for e in episodes]).astype(np.float32), seeds=episodes,
+                        image_points={c: np.stack(v).astype(np.float32) for c, v in points.items()}
+                        if points is not None else None)

@@ -49,6 +49,12 @@ class LayoutPerceptionConfig:
     target_mean: list[float] = field(default_factory=lambda: [0.0] * len(TARGET_NAMES))
     target_std: list[float] = field(default_factory=lambda: [1.0] * len(TARGET_NAMES))
     task: str = ""  # the twin task id it was trained on (informative)
+    # A calibrated camera (a fixed camera whose pose and field of view are known): the object's and the goal's
+    # (x, y) are where the rays through its keypoints 0 and 1 meet the planes at the heights `plane_z` (object,
+    # goal), not a learnt regression: geometry needs no layouts to generalise from. {"camera": "top",
+    # "pos": [x, y, z], "xmat": [9 values, camera axes as columns], "fovy": degrees}; None: the head regresses them
+    calibrated: dict | None = None
+    plane_z: list[float] = field(default_factory=lambda: [0.0, 0.0])
     # environment_state values that never varied in training (PickPlace's cube height at the first frame), predicted
     # exactly: a policy's normaliser divides them by a standard deviation of ~1e-10, so any error would explode
     constant_state: list[float | None] = field(default_factory=lambda: [None] * len(ENVIRONMENT_STATE_NAMES))
@@ -109,6 +115,18 @@ def peak_point(logits: Tensor, radius: int = 3) -> Tensor:
     cols = (torch.arange(w, device=logits.device)[None, :] - (best % w)[:, None]).abs() <= radius
     near = rows[:, :, None] & cols[:, None, :]
     return expected_xy(logits.masked_fill(~near, float("-inf")).flatten(1).softmax(-1).view(b, h, w))
+
+
+def ray_plane_xy(uv: Tensor, camera: dict, z: float) -> Tensor:
+    """(B, 2) image points (u right, v down, in [-1, 1]) of a calibrated camera -> (B, 2) world (x, y) where their
+    rays meet the plane at height `z` (the inverse of `smolmem.perception.data.project`)."""
+    rot = torch.tensor(camera["xmat"], dtype=uv.dtype, device=uv.device).view(3, 3)
+    pos = torch.tensor(camera["pos"], dtype=uv.dtype, device=uv.device)
+    focal = 1.0 / math.tan(math.radians(camera["fovy"]) / 2)
+    local = torch.stack([uv[:, 0] / focal, -uv[:, 1] / focal, -torch.ones_like(uv[:, 0])], dim=-1)
+    direction = local @ rot.T
+    t = (z - pos[2]) / direction[:, 2]
+    return pos[:2] + t[:, None] * direction[:, :2]
 
 
 class CameraStem(nn.Module):
@@ -213,10 +231,22 @@ class LayoutPerception(nn.Module):
                     centre = torch.where(torch.isnan(given), centre, given)
                 seen += [self.crops[cam](image, centre), centre]
         out = self.head(torch.cat([*points, text], dim=-1))
+        if self.config.calibrated:
+            out = self._place_by_geometry(out, maps[self.config.calibrated["camera"]])
         if self.crops:
             yaw = TARGET_NAMES.index("object.sin4yaw")
             out = torch.cat([out[:, :yaw], self.yaw_head(torch.cat(seen, dim=-1)), out[:, yaw + 2:]], dim=-1)
         return (out, maps) if return_maps else out
+
+    def _place_by_geometry(self, out: Tensor, maps: Tensor) -> Tensor:
+        """Normalised outputs with the object's and the goal's (x, y) from the calibrated camera's keypoints."""
+        cam = self.config.calibrated
+        where = [ray_plane_xy(peak_point(maps[:, k]), cam, self.config.plane_z[k]) for k in (0, 1)]
+        out = out.clone()
+        for k, name in enumerate(("object", "goal")):
+            i = TARGET_NAMES.index(f"{name}.x")
+            out[:, i:i + 2] = (where[k] - self.mean[i:i + 2]) / self.std[i:i + 2]
+        return out
 
     def batch_tokens(self, instructions: list[str]) -> tuple[Tensor, Tensor]:
         ids = [self.config.token_ids(s) for s in instructions]

@@ -1,4 +1,5 @@
-"""Trains a layout perception on twin renders and measures it on held-out layouts (RMS error in cm)."""
+"""Trains a layout perception and measures it on held-out layouts (RMS error in cm): on twin renders labelled by
+the simulator, or on a recorded dataset labelled by the arm's kinematics (what a real arm's recording holds)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import torch
 from tqdm import tqdm
 
 from smolmem.errors import SmolMemError
-from smolmem.perception.data import LayoutFrames, render_layouts
+from smolmem.perception.data import LayoutFrames, dataset_frames, render_layouts
 from smolmem.perception.model import (
     PAD,
     UNK,
@@ -56,6 +57,26 @@ class PerceptionTrainSpec:
     # camera -> window side in pixels the yaw is read from (LayoutPerceptionConfig.yaw_crops); None: YAW_CROPS for
     # the cameras it trains on (the top one's 16 pixels), else the keypoints alone
     yaw_crops: dict[str, int] | None = None
+    # Learn from a recorded dataset instead of twin renders: its episodes' first frames, labelled by the arm's
+    # kinematics (where the gripper closed and opened); `val_fraction` of its episodes are held out
+    dataset_repo_id: str | None = None
+    dataset_root: Path | None = None
+    val_fraction: float = 0.1
+    # With a dataset: the cameras' poses are known (a calibrated rig: the twin's camera model), so the heatmaps
+    # and yaw windows are taught where the grasp and release points appear; without, they learn from the
+    # regression alone
+    calibrated_cameras: bool = False
+    # With a dataset: besides each episode's first frame, every `frame_stride`-th frame before the gripper closes
+    # (the same layout, the arm elsewhere), up to this many frames an episode (1: the first frame only)
+    frames_per_episode: int = 1
+    # With calibrated cameras: the object's and goal's (x, y) by ray-plane geometry through this camera's keypoints
+    # (LayoutPerceptionConfig.calibrated); None: regressed by the head
+    geometric_camera: str | None = "top"
+    # With the geometric read-out: each training image of that camera is shifted by up to this many pixels, its
+    # keypoint targets with it and its (x, y) labels to where the shifted points' rays meet the table (a camera
+    # translated a little: new layouts for the detector out of the recorded ones); 0: off
+    shift_px: int = 0
+    frame_stride: int = 4
 
 
 def heatmap_loss(maps: dict[str, torch.Tensor], points: dict[str, torch.Tensor], sigma: float) -> torch.Tensor:
@@ -95,23 +116,30 @@ def predict_frames(model: LayoutPerception, frames: LayoutFrames, batch: int = 1
 
 def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
     """Render, train, measure, save; returns the report that is also written as perception_report.json."""
-    if spec.layouts < spec.batch_size:
+    if not (spec.dataset_repo_id or spec.dataset_root) and spec.layouts < spec.batch_size:
         raise SmolMemError(f"--layouts ({spec.layouts}) must be at least the batch size ({spec.batch_size})")
     out = Path(spec.output_dir)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(spec.seed)
     rng = np.random.default_rng(spec.seed)
     start = time.perf_counter()
-    train = render_layouts(spec.task, spec.robot, list(range(spec.start_seed, spec.start_seed + spec.layouts)),
-                           spec.cameras, spec.image_size, desc="render training layouts")
-    val = render_layouts(spec.task, spec.robot, list(range(spec.val_seed, spec.val_seed + spec.val_layouts)),
-                         spec.cameras, spec.image_size, desc="render held-out layouts")
+    if spec.dataset_repo_id or spec.dataset_root:
+        train, val = recorded_frames(spec)
+    else:
+        train = render_layouts(spec.task, spec.robot, list(range(spec.start_seed, spec.start_seed + spec.layouts)),
+                               spec.cameras, spec.image_size, desc="render training layouts")
+        val = render_layouts(spec.task, spec.robot, list(range(spec.val_seed, spec.val_seed + spec.val_layouts)),
+                             spec.cameras, spec.image_size, desc="render held-out layouts")
     render_s = time.perf_counter() - start
+    if len(train) < spec.batch_size:
+        raise SmolMemError(f"{len(train)} training layouts is fewer than the batch size ({spec.batch_size}): record "
+                           "more episodes or lower --batch-size")
 
     targets = encode_targets(train.states)
     vocab = [PAD, UNK, *sorted({w for s in train.instructions for w in words(s)})]
+    located = train.image_points is not None
     yaw_crops = spec.yaw_crops if spec.yaw_crops is not None else {
-        cam: px for cam, px in YAW_CROPS.items() if cam in spec.cameras}
+        cam: px for cam, px in YAW_CROPS.items() if cam in spec.cameras and located}
     config = LayoutPerceptionConfig(cameras=list(spec.cameras), image_size=spec.image_size, vocab=vocab,
                                     yaw_crops=yaw_crops,
                                     target_mean=targets.mean(0).tolist(),
@@ -119,6 +147,9 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
                                     task=f"{spec.robot.upper()}{spec.task}-v0",
                                     constant_state=[float(np.median(col)) if col.std() < 1e-6 else None
                                                     for col in train.states.T])
+    if (spec.dataset_repo_id or spec.dataset_root) and spec.calibrated_cameras and spec.geometric_camera:
+        config.calibrated = camera_model(spec.robot, spec.geometric_camera)
+        config.plane_z = [float(np.median(train.states[:, 2])), 0.0]  # the grasp point's height; the table
     model = LayoutPerception(config)
     norm_targets = torch.from_numpy((targets - targets.mean(0)) / np.array(config.target_std, dtype=np.float32))
     ids, lengths = model.batch_tokens(train.instructions)
@@ -135,12 +166,16 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
         # 0 peaks, before it has learned to, they see no cube and the yaw never gets learned)
         centres = {c: torch.from_numpy(train.image_points[c][index, 0]
                                        + rng.normal(0, 2 / spec.image_size, (len(index), 2)).astype(np.float32))
-                   for c in model.crops}
-        pred, maps = model(_tensors(train, index, spec.cameras), batch_ids, lengths[index], return_maps=True,
-                           crop_centres=centres)
-        regression = torch.nn.functional.smooth_l1_loss(pred, norm_targets[index], beta=0.1)
-        where = heatmap_loss(maps, {c: torch.from_numpy(train.image_points[c][index]) for c in spec.cameras},
-                             spec.heatmap_sigma)
+                   for c in model.crops} if located else None
+        images = _tensors(train, index, spec.cameras)
+        points = {c: torch.from_numpy(train.image_points[c][index]) for c in spec.cameras} if located else None
+        batch_targets = norm_targets[index]
+        if spec.shift_px and config.calibrated:
+            images, points, batch_targets, centres = shift_calibrated(model, images, points, batch_targets, centres,
+                                                                      spec.shift_px, rng)
+        pred, maps = model(images, batch_ids, lengths[index], return_maps=True, crop_centres=centres)
+        regression = torch.nn.functional.smooth_l1_loss(pred, batch_targets, beta=0.1)
+        where = heatmap_loss(maps, points, spec.heatmap_sigma) if located else torch.zeros(())
         loss = regression + spec.heatmap_weight * where
         optim.zero_grad(set_to_none=True)
         loss.backward()
@@ -157,7 +192,7 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
     train_s = time.perf_counter() - t0
     model.save(out / "model")
 
-    fit = _head(train, 500)
+    fit = _take(train, np.arange(min(500, len(train))))
     mean_state = np.repeat(train.states.mean(0, keepdims=True), len(val), axis=0)
     report = {
         "spec": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(spec).items()},
@@ -175,8 +210,82 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
     return report
 
 
-def _head(frames: LayoutFrames, n: int) -> LayoutFrames:
-    n = min(n, len(frames))
-    return LayoutFrames(images={c: v[:n] for c, v in frames.images.items()}, instructions=frames.instructions[:n],
-                        states=frames.states[:n], seeds=frames.seeds[:n],
-                        image_points={c: v[:n] for c, v in (frames.image_points or {}).items()})
+def recorded_frames(spec: PerceptionTrainSpec) -> tuple[LayoutFrames, LayoutFrames]:
+    """A dataset's labelled first frames, split by episode into training and held-out layouts."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from smolmem.perception.kinematic import ArmKinematics, dataset_layouts
+
+    dataset = LeRobotDataset(spec.dataset_repo_id or "local/dataset", root=spec.dataset_root)
+    size = dataset.meta.features.get(f"observation.images.{spec.cameras[0]}", {}).get("shape", [None])[0]
+    if size is not None and size != spec.image_size:
+        raise SmolMemError(f"the dataset's images are {size} px; the perception is set to {spec.image_size}: pass "
+                           f"--image-size {size}")
+    labels = dataset_layouts(dataset, spec.robot)
+    episodes = np.array(sorted(labels.layouts))
+    order = np.random.default_rng(spec.seed).permutation(len(episodes))
+    held = max(1, round(spec.val_fraction * len(episodes)))
+    val_eps, train_eps = set(episodes[order[:held]].tolist()), set(episodes[order[held:]].tolist())
+    kinematics = ArmKinematics(spec.robot) if spec.calibrated_cameras else None
+    per_episode = {ep: list(range(0, labels.grasps[ep], spec.frame_stride))[: spec.frames_per_episode]
+                   for ep in train_eps}
+    train = dataset_frames(dataset, {e: labels.layouts[e] for e in train_eps}, spec.cameras, kinematics,
+                           frames=per_episode)
+    val = dataset_frames(dataset, {e: labels.layouts[e] for e in val_eps}, spec.cameras, kinematics)
+    return train, val
+
+
+def shift_calibrated(model: LayoutPerception, images: dict[str, torch.Tensor], points: dict[str, torch.Tensor],
+                     targets: torch.Tensor, centres: dict[str, torch.Tensor] | None, max_px: int,
+                     rng: np.random.Generator):
+    """Shift each sample's image of the calibrated camera by whole pixels (edges replicated), its keypoint targets
+    and yaw-window centre with it, and its object and goal (x, y) targets to where the shifted points' rays meet
+    their planes. A sample whose object or goal would leave the image stays as it was."""
+    from smolmem.perception.model import TARGET_NAMES, ray_plane_xy
+
+    cfg = model.config
+    cam = cfg.calibrated["camera"]
+    size = cfg.image_size
+    uv = points[cam].clone()  # (B, 2 things, 2)
+    shift = torch.from_numpy(rng.integers(-max_px, max_px + 1, size=(len(uv), 2))).float()
+    moved = uv + shift[:, None] * 2 / size
+    bad = torch.isnan(moved).any(-1).any(-1) | (moved.abs() > 0.95).any(-1).any(-1)
+    shift[bad] = 0
+    moved = uv + shift[:, None] * 2 / size
+    pad = max_px
+    padded = torch.nn.functional.pad(images[cam], (pad, pad, pad, pad), mode="replicate")
+    out = torch.empty_like(images[cam])
+    for i, (dx, dy) in enumerate(shift.long().tolist()):  # content moves right by dx, down by dy
+        out[i] = padded[i, :, pad - dy: pad - dy + size, pad - dx: pad - dx + size]
+    targets = targets.clone()
+    for k, name in enumerate(("object", "goal")):
+        j = TARGET_NAMES.index(f"{name}.x")
+        xy = ray_plane_xy(moved[:, k], cfg.calibrated, cfg.plane_z[k])
+        keep = ~bad
+        targets[keep, j:j + 2] = ((xy - model.mean[j:j + 2]) / model.std[j:j + 2])[keep]
+    centres = dict(centres or {})
+    if cam in centres:
+        centres[cam] = centres[cam] + shift * 2 / size
+    return {**images, cam: out}, {**points, cam: moved}, targets, centres or None
+
+
+def camera_model(robot: str, camera: str) -> dict:
+    """A fixed camera's pose and field of view (LayoutPerceptionConfig.calibrated), from the rig's model."""
+    from smolmem.perception.kinematic import ArmKinematics
+
+    kinematics = ArmKinematics(robot)
+    kinematics.pose(np.zeros(6))
+    cam = kinematics.handles.cameras.get(camera)
+    if cam is None or kinematics.model.cam_bodyid[cam] != 0:
+        raise SmolMemError(f"camera {camera!r} is not a fixed camera of the {robot} rig: the geometric read-out needs "
+                           "one that does not move with the arm (top)")
+    return {"camera": camera, "pos": kinematics.data.cam_xpos[cam].tolist(),
+            "xmat": kinematics.data.cam_xmat[cam].tolist(), "fovy": float(kinematics.model.cam_fovy[cam])}
+
+
+def _take(frames: LayoutFrames, index: np.ndarray) -> LayoutFrames:
+    return LayoutFrames(images={c: v[index] for c, v in frames.images.items()},
+                        instructions=[frames.instructions[i] for i in index], states=frames.states[index],
+                        seeds=[frames.seeds[i] for i in index],
+                        image_points={c: v[index] for c, v in frames.image_points.items()}
+                        if frames.image_points is not None else None)

@@ -80,6 +80,12 @@ class SmolMemConfig(PreTrainedConfig):
     # ["object.yaw"]: the layout perception does not see the cube's yaw, so a policy that learned to rely on
     # the told one fails through it (docs/results.md).
     environment_state_ignore: list[str] = field(default_factory=list)
+    # A layout perception inside the checkpoint (`smolmem perception train`, e.g. on the same dataset's kinematic
+    # labels): when a batch has no observation.environment_state (a real arm, a twin that renders pixels only), the
+    # policy reads the first frame's layout through it and holds it for the episode. The folder is read when
+    # training starts; its settings are then kept in `layout_perception` (JSON) and its weights in the checkpoint.
+    layout_perception_path: str | None = None
+    layout_perception: str | None = None
     num_steps: int = 10  # Euler steps at inference
     time_beta_alpha: float = 1.5
     time_beta_beta: float = 1.0
@@ -213,6 +219,9 @@ class SmolMemConfig(PreTrainedConfig):
             from smolmem.policy.env_state_noise import ignored_dims
 
             ignored_dims(self.environment_state_ignore)  # names it does not know fail here, before training
+        if (self.layout_perception_path or self.layout_perception) and not self.use_environment_state:
+            raise ValueError("--policy.layout_perception_path feeds the layout a policy is told: it needs "
+                             "--policy.use_environment_state=true")
         if self.use_environment_state and self.env_state_feature is None:
             raise ValueError("--policy.use_environment_state=true needs observation.environment_state in the dataset: "
                              "record the twin with `smolmem sim record --environment-state`")

@@ -24,12 +24,14 @@ from torch import Tensor
 
 from smolmem.errors import SmolMemError
 from smolmem.numerics import BF16, resolve_dtype, warn_slow_bf16
+from smolmem.perception.model import LayoutPerception
 from smolmem.policy.backbone import TOKENS_PER_FRAME, PrefixEncoding
 from smolmem.policy.configuration_smolmem import CHECKPOINT_FORMAT, SmolMemConfig
 from smolmem.policy.env_state_noise import hold_ignored, ignored_dims, perception_like_offset, xy_std
 from smolmem.policy.frame_cache import FrameCache, frame_keys, pack_prefix, unpack_prefix
 from smolmem.policy.memory import BankState
 from smolmem.policy.model import SmolMemModel, perceptual_mask, select_frames
+from smolmem.policy.perceived_layout import PerceivedLayout
 from smolmem.policy.world_model import distillation_loss
 
 logger = logging.getLogger(__name__)
@@ -56,11 +58,12 @@ class SmolMemPolicy(PreTrainedPolicy):
         if meta is not None and config.use_environment_state:  # evaluation must give the kind it was trained on
             names = getattr(meta, "features", {}).get(OBS_ENV_STATE, {}).get("names") or []
             kinds = {str(n).split(".", 1)[0] for n in names}  # twins name them "<kind>.object.x", ...
-            if len(kinds) == 1 and kinds <= {"layout", "live"}:
+            if len(kinds) == 1 and kinds <= {"layout", "live", "kinematic"}:
                 config.environment_state_kind = kinds.pop()
             std = (getattr(meta, "stats", None) or {}).get(OBS_ENV_STATE, {}).get("std")
             if std is not None and len(names) == len(std):  # the training noise's scale
                 config.environment_state_std = xy_std(names, std)
+        self.perceived_layout = self._build_perceived_layout(config, meta)
         self._warned_no_frame_index = False
         self._ignored_env_dims = ignored_dims(config.environment_state_ignore)
         self._feature_cache = FrameCache(config.max_cached_frames)  # frame -> frozen vision features
@@ -77,12 +80,37 @@ class SmolMemPolicy(PreTrainedPolicy):
             self.model.state_proj.requires_grad_(False)
         self.reset()
 
+    @staticmethod
+    def _build_perceived_layout(config: SmolMemConfig, meta) -> PerceivedLayout | None:
+        """The checkpoint's own layout perception: read from `layout_perception_path` when training starts, rebuilt
+        from the settings in the config when a checkpoint loads (its weights are in the checkpoint)."""
+        if not config.use_environment_state or not (config.layout_perception or config.layout_perception_path):
+            return None
+        if config.layout_perception:
+            return PerceivedLayout(config.layout_perception, config.env_state_feature.shape[0])
+        stats = (getattr(meta, "stats", None) or {}).get(OBS_ENV_STATE, {})
+        if stats.get("mean") is None or stats.get("std") is None:
+            raise SmolMemError(f"--policy.layout_perception_path needs the dataset's {OBS_ENV_STATE} statistics "
+                               "(meta/stats.json) to normalise what it perceives as training did")
+        return PerceivedLayout.from_perception(LayoutPerception.load(config.layout_perception_path), config,
+                                               stats["mean"], stats["std"])
+
+    def attach_layout_perception(self, perception: LayoutPerception, mean, std) -> None:
+        """Make `perception` part of this policy (a policy told the layout, trained without one): `mean` and `std`
+        are the training data's environment-state statistics, as its preprocessor normalises them."""
+        if not self.config.use_environment_state:
+            raise SmolMemError("this policy is not told the layout (--policy.use_environment_state=false): a layout "
+                               "perception has nothing to feed")
+        self.perceived_layout = PerceivedLayout.from_perception(perception, self.config, mean, std).to(
+            self.model.expert.action_in.weight.device)
+
     # ---------------------------------------------------------------- episode state
     def reset(self) -> None:
         """Call at every episode start: empties the action queue and the memory bank."""
         self._queue: deque[Tensor] = deque(maxlen=self.config.n_action_steps)
         self._bank = BankState()
         self._step = 0
+        self._layout: Tensor | None = None  # the perceived layout of this episode's first frame
         self._observed: tuple[int, PrefixEncoding, Tensor | None, Tensor | None] | None = None
 
     def export_memory(self) -> dict[str, Tensor]:
@@ -161,6 +189,10 @@ class SmolMemPolicy(PreTrainedPolicy):
         if not self.config.use_environment_state:
             return
         env_state = batch.get(OBS_ENV_STATE)
+        if env_state is None and self.perceived_layout is not None and not self.training:
+            if self._layout is None:
+                self._layout = self.perceived_layout(batch)
+            env_state = self._layout
         if env_state is None:
             raise SmolMemError(f"this policy reads {OBS_ENV_STATE} (the sim's privileged state) and the batch has "
                                "none: evaluate it on a twin with --env.environment_state=layout or live (smolmem eval sets it)")
