@@ -254,3 +254,9 @@ def test_record_label_train_attach_then_lerobot_eval_runs_the_one_checkpoint_on_
         "--env.task=SO101PickPlace-v0", "--env.image_size=64", "--eval.n_episodes=1", "--eval.batch_size=1",
         "--policy.device=cpu", f"--output_dir={tmp_path / 'eval'}")
     assert json.loads((tmp_path / "eval" / "eval_info.json").read_text())["overall"]["n_episodes"] == 1
+    # smolmem's own evaluation gives it pixels only, too: it asks the twin for no environment state
+    from smolmem.evaluate.rollouts import EvalSpec, evaluate
+
+    info = evaluate(EvalSpec(policy_path=str(tmp_path / "seeing"), task="SO101PickPlace-v0", episodes=1, videos=0,
+                             image_size=64, workers=1))
+    assert info["spec"]["environment_state"] is None and len(info["per_episode"]) == 1

@@ -7,6 +7,11 @@ from pathlib import Path
 
 from smolmem.errors import SmolMemError
 
+# Chosen on validation seeds 100000-100099 (benchmarks/results/pick_place_from_recording.json)
+DATASET_SHIFT_PX = 10
+DATASET_HEATMAP_WEIGHT = 1.0
+RENDER_HEATMAP_WEIGHT = 0.1
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser("perception", help="layout perception: see where the object and goal are")
@@ -46,6 +51,11 @@ def add_parser(sub) -> None:
                          "geometry")
     tr.add_argument("--frames-per-episode", type=int, default=8,
                     help="with --dataset-root: frames read before each grasp (default 8, every 4th)")
+    tr.add_argument("--shift-px", type=int, default=None,
+                    help=f"with --calibrated: shift augmentation of the top image, in pixels (default {DATASET_SHIFT_PX})")
+    tr.add_argument("--heatmap-weight", type=float, default=None,
+                    help=f"weight of the keypoint targets' loss (default {RENDER_HEATMAP_WEIGHT} on renders, "
+                         f"{DATASET_HEATMAP_WEIGHT} with --calibrated)")
     tr.set_defaults(func=cmd_train)
     at = s.add_parser("attach", help="make a perception part of a policy told the layout: one checkpoint on pixels",
                       description="Writes a copy of a SmolMem checkpoint trained with --policy.use_environment_state"
@@ -91,6 +101,10 @@ def cmd_train(args) -> int:
 
     if args.task not in TASKS:
         raise SmolMemError(f"unknown task {args.task!r}: choose one of {sorted(TASKS)}")
+    if args.calibrated and args.dataset_root is None:
+        raise SmolMemError("--calibrated labels a recording's frames: it needs --dataset-root (renders are labelled "
+                           "in every camera already)")
+    calibrated = args.calibrated and args.dataset_root is not None
     for name in ("layouts", "val_layouts", "steps", "batch_size", "frames_per_episode"):
         if getattr(args, name) < 1:
             raise SmolMemError(f"--{name.replace('_', '-')} must be at least 1")
@@ -99,7 +113,11 @@ def cmd_train(args) -> int:
                                batch_size=args.batch_size, lr=args.lr, cameras=args.cameras.split(","),
                                image_size=args.image_size, eval_every=max(1, min(250, args.steps)),
                                dataset_root=args.dataset_root, dataset_repo_id=args.repo_id,
-                               calibrated_cameras=args.calibrated, frames_per_episode=args.frames_per_episode)
+                               calibrated_cameras=args.calibrated, frames_per_episode=args.frames_per_episode,
+                               shift_px=(DATASET_SHIFT_PX if args.shift_px is None else args.shift_px)
+                               if calibrated else 0,
+                               heatmap_weight=args.heatmap_weight if args.heatmap_weight is not None else
+                               DATASET_HEATMAP_WEIGHT if calibrated else RENDER_HEATMAP_WEIGHT)
     report = train_layout_perception(spec)
     print(f"{'held-out RMS':<22}{'object x / y (cm)':>20}{'yaw (deg)':>11}{'goal x / y (cm)':>18}")
     for name in ("held_out", "training_fit", "predicting_the_mean"):

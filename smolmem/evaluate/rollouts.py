@@ -108,6 +108,8 @@ def check_features(policy_cfg, env_cfg, rename_map: dict[str, str]) -> None:
     missing = sorted(expected - provided)
     optional = {f"observation.images.{c}" for c in getattr(policy_cfg, "optional_cameras", [])}
     missing = [k for k in missing if k not in optional]
+    if getattr(policy_cfg, "layout_perception", None):  # it perceives the layout itself
+        missing = [k for k in missing if k != "observation.environment_state"]
     if "observation.environment_state" in missing:
         raise SmolMemError("the checkpoint reads the sim's privileged observation.environment_state: evaluate it "
                            "with the twin's state on (smolmem eval does so unless told otherwise; lerobot-eval: "

@@ -1,8 +1,10 @@
-"""Layout perception: a small CNN that sees, in a twin's first frame, where the named object and its goal are.
+"""Layout perception: a small CNN that sees, in an episode's first frame, where the named object and its goal are.
 
-It predicts the twin's `environment_state` of kind "layout" (`smolmem/sim/tasks/base.py`) from the cameras and
-the instruction, so a policy trained with `--policy.use_environment_state=true` runs on pixels alone. It is
-trained on the twin's own renders, labelled by the simulator (`smolmem perception train`).
+It predicts a layout in `ENVIRONMENT_STATE_NAMES` order (`smolmem/sim/tasks/base.py`) from the cameras and the
+instruction, so a policy trained with `--policy.use_environment_state=true` runs on pixels alone. It learns
+from the twin's own renders labelled by the simulator (an upper bound), or from a recording labelled by the
+arm's own kinematics (`kinematic.py`: what a real arm's dataset holds); `attach.py` puts it inside a policy's
+checkpoint (`smolmem perception label | train | attach`).
 """
 
 from smolmem.perception.model import LayoutPerception, LayoutPerceptionConfig

@@ -25,6 +25,7 @@ from lerobot.utils.constants import OBS_ENV_STATE
 from smolmem.errors import SmolMemError
 from smolmem.sim.arms import GRIPPER, MOTOR_NAMES, ArmSpec, get_arm
 from smolmem.sim.scene import compile_scene, new_scene_spec
+from smolmem.sim.tasks.base import environment_state_names
 
 logger = logging.getLogger(__name__)
 
@@ -134,8 +135,6 @@ def dataset_layouts(dataset, robot: str) -> EpisodeLayouts:
 
 
 def kinematic_state_names() -> list[str]:
-    from smolmem.sim.tasks.base import environment_state_names
-
     return environment_state_names(KINEMATIC)
 
 

@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# PickPlace on pixels from a recording alone: nothing the simulator knows, in training or at run time.
+# Records expert demonstrations with only what lerobot-record writes on a real arm (cameras, joints, actions, task
+# strings), labels each episode with where the gripper closed and opened (forward kinematics of its own joints:
+# `smolmem perception label`), trains a layout perception on the recording's frames with those labels (the top
+# camera calibrated: `--calibrated`), trains SmolMem told those labels, and joins both in one checkpoint that plain
+# `lerobot-eval --policy.path=OUT/seeing --env.type=smolmem --env.task=SO101PickPlace-v0` runs on pixels.
+#
+#   recipes/pixels_from_recording.sh so101            # 200 episodes, 1600 steps: the run in docs/results.md
+#
+# On a 2-core AMD EPYC (AVX2, fp32): recording ~10 min, labelling ~10 s, perception ~4.5 min, policy ~27 min
+# (prefill ~13 min, then ~0.55 s a step), evaluation ~2.5 min per 100 episodes with two workers.
+# A real SO-101 recording takes the same steps from `smolmem perception label` on (its camera names and sizes as
+# the perception's --cameras / --image-size; the top camera's pose must be the twin's for --calibrated).
+set -euo pipefail
+ROBOT=${1:-so101}
+EPISODES=${EPISODES:-200}
+STEPS=${STEPS:-1600}
+PERCEPTION_STEPS=${PERCEPTION_STEPS:-1000}
+EVAL_EPISODES=${EVAL_EPISODES:-100}
+SEED=${SEED:-100000}  # the validation block; report on the test block (SEED=200000) once settings are chosen
+OUT=${OUT:-outputs/recipes/${ROBOT}_pixels_from_recording}
+BIN=${BIN:-.venv/bin}
+NAME=local/${ROBOT}_pick_place
+
+[ -f "$OUT/dataset/meta/info.json" ] || "$BIN/smolmem" sim record --robot "$ROBOT" --task PickPlace \
+    --episodes "$EPISODES" --repo-id "$NAME" --root "$OUT/dataset"
+[ -f "$OUT/labelled/meta/info.json" ] || "$BIN/smolmem" perception label --repo-id "$NAME" --root "$OUT/dataset" \
+    --robot "$ROBOT" --out-root "$OUT/labelled"
+[ -f "$OUT/perception/model/model.safetensors" ] || "$BIN/smolmem" perception train --robot "$ROBOT" \
+    --dataset-root "$OUT/labelled" --calibrated --steps "$PERCEPTION_STEPS" --output "$OUT/perception"
+"$BIN/smolmem" train --repo-id "${NAME}_kinematic" --root "$OUT/labelled" --output-dir "$OUT/train" \
+    --preset nano-cpu --world-model-steps 0 --steps "$STEPS" -- --batch_size=32 --policy.use_memory=false \
+    --policy.use_environment_state=true --policy.spatial_keypoints=8 --policy.n_action_steps=50 \
+    '--policy.environment_state_ignore=["object.z"]' --policy.prefix_cache_every=2 \
+    --policy.scheduler_warmup_steps=$((STEPS / 30)) --policy.scheduler_decay_steps="$STEPS"
+[ -d "$OUT/seeing" ] || "$BIN/smolmem" perception attach --policy "$OUT/train/policy/checkpoints/last/pretrained_model" \
+    --perception "$OUT/perception/model" --output "$OUT/seeing"
+"$BIN/smolmem" eval --policy "$OUT/seeing" --robot "$ROBOT" --task PickPlace --episodes "$EVAL_EPISODES" \
+    --seed "$SEED" --output "$OUT/eval"
