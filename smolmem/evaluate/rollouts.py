@@ -78,8 +78,8 @@ def resolve_inputs(spec: EvalSpec, policy_cfg) -> EvalSpec:
                             else list(CAMERAS))
     size = spec.image_size or (int(next(iter(visual.values())).shape[-1]) if visual else 128)
     env_state = spec.environment_state
-    sees_itself = bool(getattr(policy_cfg, "layout_perception", None))  # its own perception: pixels only
-    if env_state is None and "observation.environment_state" in policy_cfg.input_features and not sees_itself:
+    if (env_state is None and "observation.environment_state" in policy_cfg.input_features
+            and not perceives_layout(policy_cfg)):
         env_state = getattr(policy_cfg, "environment_state_kind", None) or "live"
     return replace(spec, cameras=cams, image_size=size, environment_state=env_state)
 
@@ -101,6 +101,11 @@ def load_policy_config(path: str):
     return cfg
 
 
+def perceives_layout(policy_cfg) -> bool:
+    """A checkpoint that carries its own layout perception: it reads pixels only, no environment state."""
+    return bool(getattr(policy_cfg, "layout_perception", None))
+
+
 def check_features(policy_cfg, env_cfg, rename_map: dict[str, str]) -> None:
     """Fail before any rollout if the checkpoint expects inputs the task does not provide."""
     provided = {rename_map.get(v, v) for k, v in env_cfg.features_map.items() if k != "action"}
@@ -108,7 +113,7 @@ def check_features(policy_cfg, env_cfg, rename_map: dict[str, str]) -> None:
     missing = sorted(expected - provided)
     optional = {f"observation.images.{c}" for c in getattr(policy_cfg, "optional_cameras", [])}
     missing = [k for k in missing if k not in optional]
-    if getattr(policy_cfg, "layout_perception", None):  # it perceives the layout itself
+    if perceives_layout(policy_cfg):
         missing = [k for k in missing if k != "observation.environment_state"]
     if "observation.environment_state" in missing:
         raise SmolMemError("the checkpoint reads the sim's privileged observation.environment_state: evaluate it "

@@ -15,7 +15,7 @@ from __future__ import annotations
 import logging
 import shutil
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import mujoco
@@ -91,8 +91,11 @@ def kinematic_layout(states: np.ndarray, actions: np.ndarray, kinematics: ArmKin
     """One episode's (T, 6) joint states and commands -> float32[6]: the grasp point (x, y, z), the jaw heading
     there, the release point (x, y); None when the episode has no grasp and release."""
     events = grip_events(np.asarray(actions)[:, _GRIPPER])
-    if events is None:
-        return None
+    return None if events is None else layout_at(states, events, kinematics)
+
+
+def layout_at(states: np.ndarray, events: GripEvents, kinematics: ArmKinematics) -> np.ndarray:
+    """The grasp and release points of an episode's (T, 6) joint states at its grip events."""
     grasp, heading = kinematics.pose(states[events.grasp])
     release, _ = kinematics.pose(states[events.release])
     return np.array([*grasp, wrap_quarter_turn(heading), release[0], release[1]], dtype=np.float32)
@@ -105,7 +108,7 @@ class EpisodeLayouts:
 
     layouts: dict[int, np.ndarray]
     skipped: list[int]
-    grasps: dict[int, int] = field(default_factory=dict)  # episode -> the frame the gripper starts closing
+    grasps: dict[int, int]  # episode -> the frame the gripper starts closing
 
 
 def dataset_layouts(dataset, robot: str) -> EpisodeLayouts:
@@ -122,12 +125,12 @@ def dataset_layouts(dataset, robot: str) -> EpisodeLayouts:
     layouts, skipped, grasps = {}, [], {}
     for ep in np.unique(episodes):
         rows = episodes == ep
-        layout = kinematic_layout(states[rows], actions[rows], kinematics)
-        if layout is None:
+        events = grip_events(actions[rows][:, _GRIPPER])
+        if events is None:
             skipped.append(int(ep))
         else:
-            layouts[int(ep)] = layout
-            grasps[int(ep)] = grip_events(actions[rows][:, _GRIPPER]).grasp
+            layouts[int(ep)] = layout_at(states[rows], events, kinematics)
+            grasps[int(ep)] = events.grasp
     if skipped:
         logger.warning("%d episode(s) show no grasp and release and get no layout label: %s", len(skipped),
                        skipped[:20])

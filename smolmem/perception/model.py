@@ -43,7 +43,7 @@ class LayoutPerceptionConfig:
     text_dim: int = 64
     max_words: int = 16
     # camera -> side in pixels of the window, around where keypoint 0 (the named object) is, from which the
-    # yaw is read at full resolution; {} reads it from the keypoints alone, as models saved before 2026-12-17 do
+    # yaw is read at full resolution; {} reads it from the keypoints alone, as models saved before the window existed do
     yaw_crops: dict[str, int] = field(default_factory=lambda: dict(YAW_CROPS))
     vocab: list[str] = field(default_factory=lambda: [PAD, UNK])
     target_mean: list[float] = field(default_factory=lambda: [0.0] * len(TARGET_NAMES))

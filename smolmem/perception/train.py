@@ -69,6 +69,7 @@ class PerceptionTrainSpec:
     # With a dataset: besides each episode's first frame, every `frame_stride`-th frame before the gripper closes
     # (the same layout, the arm elsewhere), up to this many frames an episode (1: the first frame only)
     frames_per_episode: int = 1
+    frame_stride: int = 4
     # With calibrated cameras: the object's and goal's (x, y) by ray-plane geometry through this camera's keypoints
     # (LayoutPerceptionConfig.calibrated); None: regressed by the head
     geometric_camera: str | None = "top"
@@ -76,7 +77,10 @@ class PerceptionTrainSpec:
     # keypoint targets with it and its (x, y) labels to where the shifted points' rays meet the table (a camera
     # translated a little: new layouts for the detector out of the recorded ones); 0: off
     shift_px: int = 0
-    frame_stride: int = 4
+
+    @property
+    def from_recording(self) -> bool:
+        return bool(self.dataset_repo_id or self.dataset_root)
 
 
 def heatmap_loss(maps: dict[str, torch.Tensor], points: dict[str, torch.Tensor], sigma: float) -> torch.Tensor:
@@ -116,14 +120,14 @@ def predict_frames(model: LayoutPerception, frames: LayoutFrames, batch: int = 1
 
 def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
     """Render, train, measure, save; returns the report that is also written as perception_report.json."""
-    if not (spec.dataset_repo_id or spec.dataset_root) and spec.layouts < spec.batch_size:
+    if not spec.from_recording and spec.layouts < spec.batch_size:
         raise SmolMemError(f"--layouts ({spec.layouts}) must be at least the batch size ({spec.batch_size})")
     out = Path(spec.output_dir)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(spec.seed)
     rng = np.random.default_rng(spec.seed)
     start = time.perf_counter()
-    if spec.dataset_repo_id or spec.dataset_root:
+    if spec.from_recording:
         train, val = recorded_frames(spec)
     else:
         train = render_layouts(spec.task, spec.robot, list(range(spec.start_seed, spec.start_seed + spec.layouts)),
@@ -147,7 +151,7 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
                                     task=f"{spec.robot.upper()}{spec.task}-v0",
                                     constant_state=[float(np.median(col)) if col.std() < 1e-6 else None
                                                     for col in train.states.T])
-    if (spec.dataset_repo_id or spec.dataset_root) and spec.calibrated_cameras and spec.geometric_camera:
+    if spec.from_recording and spec.calibrated_cameras and spec.geometric_camera:
         config.calibrated = camera_model(spec.robot, spec.geometric_camera)
         config.plane_z = [float(np.median(train.states[:, 2])), 0.0]  # the grasp point's height; the table
     model = LayoutPerception(config)
