@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from importlib import resources
 from pathlib import Path
 
@@ -21,3 +22,8 @@ def data_dir(name: str) -> Path:
     if checkout.is_dir():
         return checkout
     raise FileNotFoundError(f"smolmem data folder '{name}' is missing; reinstall smolmem (pip install smolmem).")
+
+
+def cache_dir() -> Path:
+    """smolmem's cache of derived files (converted tokenizers, captions): $SMOLMEM_CACHE or ~/.cache/smolmem."""
+    return Path(os.environ.get("SMOLMEM_CACHE", Path.home() / ".cache" / "smolmem"))

@@ -7,7 +7,7 @@ import logging
 import os
 import sys
 
-from smolmem.cli import demo, info, perception, results, sim, train
+from smolmem.cli import curate, demo, info, perception, results, sim, train
 from smolmem.cli import eval as eval_cli
 from smolmem.errors import SmolMemError
 
@@ -25,6 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
     eval_cli.add_parser(sub)
     results.add_parser(sub)
     perception.add_parser(sub)
+    curate.add_parser(sub)
     info.add_parser(sub)
     return parser
 

@@ -71,6 +71,10 @@ class SmolMemConfig(PreTrainedConfig):
     # with `smolmem sim record --environment-state`) as one more expert token. An upper bound for a policy that
     # has to see the layout, not a policy to deploy. Off: the key is dropped from the inputs if a dataset has it.
     use_environment_state: bool = False
+    # The body joints' unit convention the policy is trained and run in: "degrees" (LeRobot 0.6.1's SO arms
+    # and smolmem's twins) or "range_m100_100" (datasets from earlier LeRobot versions). A training dataset
+    # known to hold the other one is refused (smolmem curate units converts it).
+    joint_units: str = "degrees"
     environment_state_kind: str | None = None  # "layout" or "live": taken from the dataset; evaluation gives the same
     # Training only: offset the state's object and goal (x, y) by one Gaussian draw of this many metres per
     # sample, as a perception's error would, so that a policy told the layout learns to bear one (0: off).
@@ -168,6 +172,8 @@ class SmolMemConfig(PreTrainedConfig):
         if self.spatial_stride == 8 and not self.spatial_keypoints:
             raise ValueError("--policy.spatial_stride=8 is the grid of the spatial readout: set "
                              "--policy.spatial_keypoints too (e.g. 8)")
+        if self.joint_units not in ("degrees", "range_m100_100"):
+            raise ValueError(f"--policy.joint_units must be 'degrees' or 'range_m100_100', got {self.joint_units!r}")
         if self.memory_consolidation not in ("merge", "fifo"):
             raise ValueError("--policy.memory_consolidation must be 'merge' or 'fifo'")
         if self.memory_fusion not in ("gate", "add"):

@@ -53,6 +53,11 @@ class SmolMemPolicy(PreTrainedPolicy):
         self.action_dim = config.action_feature.shape[0]
         self.model = SmolMemModel(config, max(1, self.state_dim), self.action_dim, len(self.camera_keys))
         meta = kwargs.get("dataset_meta")
+        if meta is not None and getattr(meta, "root", None) is not None:  # training: the dataset's units must match
+            from smolmem.curate.units import require_units
+
+            require_units(meta.features, Path(meta.root), meta.robot_type, config.joint_units,
+                          f"dataset {getattr(meta, 'repo_id', meta.root)}")
         if meta is not None and getattr(meta, "fps", None):
             config.dataset_fps = float(meta.fps)
         if meta is not None and config.use_environment_state:  # evaluation must give the kind it was trained on

@@ -10,21 +10,17 @@ from __future__ import annotations
 
 import importlib.util
 import logging
-import os
 from pathlib import Path
 
 import torch
 from torch import nn
 
 from smolmem.errors import SmolMemError
+from smolmem.paths import cache_dir
 
 logger = logging.getLogger(__name__)
 
 GGUF_FILE = "SmolLM2-135M-Instruct.Q4_1.gguf"
-
-
-def cache_dir() -> Path:
-    return Path(os.environ.get("SMOLMEM_CACHE", Path.home() / ".cache" / "smolmem"))
 
 
 def _smollm2_dir() -> Path:
