@@ -7,7 +7,7 @@ import logging
 import os
 import sys
 
-from smolmem.cli import curate, demo, info, perception, results, sim, train
+from smolmem.cli import curate, demo, hw, info, perception, results, sim, train
 from smolmem.cli import eval as eval_cli
 from smolmem.errors import SmolMemError
 
@@ -26,6 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
     results.add_parser(sub)
     perception.add_parser(sub)
     curate.add_parser(sub)
+    hw.add_parser(sub)
     info.add_parser(sub)
     return parser
 
@@ -41,6 +42,10 @@ def _quiet_libraries() -> None:
 
         av.logging.set_level(av.logging.ERROR)
         datasets.disable_progress_bars()
+        import transformers
+
+        transformers.utils.logging.set_verbosity_error()  # loading bars and argument-style notices
+        transformers.utils.logging.disable_progress_bar()
     except ImportError:
         pass
 

@@ -78,7 +78,9 @@ class TransformersCaptioner:
         inputs = self.processor(text=[text] * len(frames), images=frames, return_tensors="pt")
         inputs = {k: v.to(self.device) for k, v in inputs.items()}
         with torch.inference_mode():
-            out = self.model.generate(**inputs, max_new_tokens=self.max_new_tokens, do_sample=False)
+            # some published configs say use_cache=false (a training setting): decoding without the cache
+            # recomputes the whole prompt, images included, for every new token
+            out = self.model.generate(**inputs, max_new_tokens=self.max_new_tokens, do_sample=False, use_cache=True)
         return self.processor.batch_decode(out[:, inputs["input_ids"].shape[1]:], skip_special_tokens=True)
 
 

@@ -84,10 +84,22 @@ def copy_tree(src: Path, dst: Path) -> None:
             shutil.copy2(s, d)
 
 
+def forget_open_videos() -> None:
+    """LeRobot keeps video decoders open by file path for the whole process; a curated copy reuses the paths of
+    the dataset it replaces (or of an earlier result at the same place), so the old decoders must go."""
+    try:
+        from lerobot.datasets.video_utils import _default_decoder_cache
+
+        _default_decoder_cache.clear()
+    except ImportError:  # another LeRobot version: no process-wide cache to clear
+        pass
+
+
 def check_loads(root: Path, repo_id: str) -> int:
     """Load the dataset at `root` as LeRobot would for training and read its first frame; returns the frame count."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    forget_open_videos()
     try:
         ds = LeRobotDataset(repo_id, root=root)
         if len(ds):
@@ -133,6 +145,7 @@ def edit(src: Path, repo_id: str, out_root: Path | None = None, in_place: bool =
         raise
     if not in_place:
         work.rename(final)
+        forget_open_videos()
         return
     backup = backup_of(src)
     if backup.exists():
@@ -140,6 +153,7 @@ def edit(src: Path, repo_id: str, out_root: Path | None = None, in_place: bool =
     src.rename(backup)
     work.rename(src)
     shutil.rmtree(backup)
+    forget_open_videos()
 
 
 HISTORY = "meta/smolmem_curation.json"

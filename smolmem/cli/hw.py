@@ -1,0 +1,92 @@
+"""`smolmem hw emulate`: an emulated SO-100/SO-101 servo bus (optionally driving the MuJoCo twin) on a serial
+device path that LeRobot's `so101_follower` / `so100_follower` and leaders open like a real arm's."""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+from pathlib import Path
+
+from smolmem.errors import SmolMemError
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("hw", help="servo-bus tools: an emulated SO arm on a serial port")
+    s = p.add_subparsers(dest="hw_command", required=True, metavar="SUBCOMMAND")
+    e = s.add_parser("emulate", help="serve an emulated SO-100/SO-101 bus of STS3215 servos on a pseudo-terminal",
+                     description="Prints the port's path on the first line (the leader's on the second with "
+                                 "--leader) and serves until Ctrl-C. Idle, it uses no CPU.")
+    e.add_argument("--arm", default="so101", choices=["so101", "so100"], help="default so101")
+    e.add_argument("--twin", action="store_true", help="goals drive the MuJoCo twin; readings come from its joints")
+    e.add_argument("--task", default="PickPlace", help="the twin's scene with --twin (default PickPlace)")
+    e.add_argument("--calibration", type=Path, default=None,
+                   help="a LeRobot calibration .json to preload into the servos' EEPROM (default: the twin's ranges)")
+    e.add_argument("--write-calibration", metavar="ID", default=None,
+                   help="also write the calibration for robot id ID where LeRobot looks for it "
+                        "(so lerobot-teleoperate --robot.id=ID needs no calibration step)")
+    e.add_argument("--leader", action="store_true", help="a second bus for the leader arm (second line)")
+    e.add_argument("--voltage", type=float, default=12.0, help="supply voltage the servos read (default 12.0)")
+    e.add_argument("--fault", action="append", default=[], metavar="ID:KIND[=VALUE]",
+                   help="inject a fault into servo ID: silent, bad_checksum, partial, id_clash, wrong_model, "
+                        "wrong_firmware, overheat, low_voltage, high_voltage, overload, stall (repeat)")
+    e.set_defaults(func=cmd_emulate)
+
+
+def parse_fault(text: str):
+    from smolmem.servo.emulator import FAULT_KINDS, Fault
+
+    try:
+        sid, rest = text.split(":", 1)
+        kind, _, value = rest.partition("=")
+        if kind not in FAULT_KINDS:
+            raise ValueError
+        return int(sid), Fault(kind, float(value) if value else None)
+    except ValueError as err:
+        raise SmolMemError(f"--fault {text!r} is not ID:KIND[=VALUE] with KIND one of {', '.join(FAULT_KINDS)}") from err
+
+
+def cmd_emulate(args) -> int:
+    from smolmem.servo.emulator import ServoBus, so_arm_servos
+    from smolmem.servo.twin_coupling import TwinCoupling, twin_calibration
+
+    if args.calibration:
+        try:
+            calibration = json.loads(args.calibration.read_text())
+        except (OSError, json.JSONDecodeError) as err:
+            raise SmolMemError(f"cannot read calibration {args.calibration}: {err}") from err
+    else:
+        calibration = twin_calibration(args.arm)
+    faults = [parse_fault(f) for f in args.fault]
+    coupling = TwinCoupling(args.arm, args.task, calibration) if args.twin else None
+    servos = so_arm_servos(calibration=calibration, voltage=args.voltage,
+                           present=dict.fromkeys(calibration, 2048))
+    for sid, fault in faults:
+        if sid not in servos:
+            raise SmolMemError(f"--fault names servo {sid}: the arm has IDs 1-6")
+        servos[sid].add_fault(fault)
+    buses = [ServoBus(servos, coupling)]
+    if args.leader:
+        buses.append(ServoBus(so_arm_servos(calibration=calibration, voltage=args.voltage)))
+    if args.write_calibration:
+        from lerobot.utils.constants import HF_LEROBOT_CALIBRATION
+
+        kinds = [("robots", f"{args.arm}_follower")] + ([("teleoperators", f"{args.arm}_leader")] if args.leader else [])
+        for group, name in kinds:
+            path = Path(HF_LEROBOT_CALIBRATION) / group / name / f"{args.write_calibration}.json"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(calibration, indent=4))
+            print(f"calibration: {path}", file=sys.stderr)
+    for bus in buses:
+        print(bus.port, flush=True)
+    print(f"serving an emulated {args.arm} bus{' coupled to the twin' if coupling else ''}"
+          f"{' and a leader bus' if args.leader else ''}; Ctrl-C stops", file=sys.stderr, flush=True)
+    try:
+        threading.Event().wait()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        for bus in buses:
+            bus.close()
+    print("stopped", file=sys.stderr)
+    return 0
