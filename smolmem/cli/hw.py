@@ -69,9 +69,12 @@ def cmd_emulate(args) -> int:
     if args.leader:
         buses.append(ServoBus(so_arm_servos(calibration=calibration, voltage=args.voltage)))
     if args.write_calibration:
+        from lerobot.robots.so_follower import SO101Follower
+        from lerobot.teleoperators.so_leader import SO101Leader
         from lerobot.utils.constants import HF_LEROBOT_CALIBRATION
 
-        kinds = [("robots", f"{args.arm}_follower")] + ([("teleoperators", f"{args.arm}_leader")] if args.leader else [])
+        # where LeRobot's SO classes look (their `name`, the same for SO-100 and SO-101 in LeRobot 0.6.1)
+        kinds = [("robots", SO101Follower.name)] + ([("teleoperators", SO101Leader.name)] if args.leader else [])
         for group, name in kinds:
             path = Path(HF_LEROBOT_CALIBRATION) / group / name / f"{args.write_calibration}.json"
             path.parent.mkdir(parents=True, exist_ok=True)

@@ -22,7 +22,7 @@ from smolmem.errors import SmolMemError
 
 logger = logging.getLogger(__name__)
 
-SO_ARMS = ("so100", "so101")
+SO_ARMS = ("so", "so100", "so101", "so10x")  # LeRobot 0.6.1 records robot_type "so_follower" for both
 
 
 @dataclass

@@ -71,3 +71,15 @@ def test_a_push_that_cannot_reach_the_hub_is_one_line_and_changes_nothing(record
         push_dataset(open_dataset(repo, root))
     assert "\n" not in str(err.value) and "nothing" in str(err.value)
     assert tree_state(root) == before
+
+
+def test_the_cli_says_where_a_result_must_go_in_one_line(recording):
+    repo, root = recording(Recording(cameras={"hand": (32, 32)}))
+    before = tree_state(root)
+    proc = subprocess.run([str(BIN / "smolmem"), "curate", "cameras", "--repo-id", repo, "--root", str(root)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "--out-root DIR" in proc.stderr and "Traceback" not in proc.stderr
+    proc = subprocess.run([str(BIN / "smolmem"), "curate", "inspect", "--repo-id", repo, "--root", str(root / "nope")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "meta/info.json is missing" in proc.stderr
+    assert tree_state(root) == before

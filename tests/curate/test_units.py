@@ -85,3 +85,30 @@ def test_a_smolmem_policy_refuses_to_train_on_the_other_convention(recording):
         SmolMemPolicy(cfg, dataset_meta=_meta(repo, root))
     cfg.joint_units = RANGE
     SmolMemPolicy(cfg, dataset_meta=_meta(repo, root))
+
+
+@pytest.mark.parametrize("drive_mode", [0, 1])
+def test_conversion_equals_lerobots_own_normalisation(drive_mode):
+    """Raw encoder values read by LeRobot's motor bus in -100..100 and in degrees: converting the first gives the
+    second (the bus is only asked to normalise; nothing is connected)."""
+    from lerobot.motors import Motor, MotorCalibration, MotorNormMode
+    from lerobot.motors.feetech import FeetechMotorsBus
+    from recordings import CALIBRATION
+
+    from smolmem.curate.units import convert_values
+
+    cal = {m: {**c, "drive_mode": drive_mode if m != "gripper" else 0} for m, c in CALIBRATION.items()}
+    calibration = {m: MotorCalibration(**c) for m, c in cal.items()}
+
+    def bus(mode):
+        motors = {m: Motor(c["id"], "sts3215", mode if m != "gripper" else MotorNormMode.RANGE_0_100)
+                  for m, c in cal.items()}
+        return FeetechMotorsBus("/dev/null", motors, calibration=calibration)
+
+    rng = np.random.default_rng(1)
+    raws = [{c["id"]: int(rng.integers(c["range_min"], c["range_max"] + 1)) for c in cal.values()} for _ in range(50)]
+    as_range = np.array([list(bus(MotorNormMode.RANGE_M100_100)._normalize(r).values()) for r in raws])
+    as_degrees = np.array([list(bus(MotorNormMode.DEGREES)._normalize(r).values()) for r in raws])
+    names = [f"{m}.pos" for m in MOTORS]
+    np.testing.assert_allclose(convert_values(as_range, names, cal, DEGREES), as_degrees, atol=1e-9)
+    np.testing.assert_allclose(convert_values(as_degrees, names, cal, RANGE), as_range, atol=1e-9)

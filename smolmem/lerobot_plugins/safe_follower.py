@@ -1,0 +1,174 @@
+"""`--robot.type=smolmem_so101_follower` / `smolmem_so100_follower`: LeRobot's SO follower with the safety a
+classroom needs, with the same features, units and calibration files (`robot_type` stays LeRobot's).
+
+Added to LeRobot's class: every command is held inside the calibrated envelope, within a step of the
+present position and a velocity limit (`smolmem.servo.safety`); a torque limit on every joint, not only the
+gripper; stall protection (over-current while missing the goal: torque off on every joint, latched, an
+error naming the joint); voltage and temperature read once a second with warnings and a stop; torque off on
+any exception or Ctrl-C in a command; on disconnect, back to the pose the arm had at connect, then torque
+off; and a servo that does not answer is named with its ID, port and likely causes.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+from lerobot.robots.config import RobotConfig
+from lerobot.robots.so_follower import SOFollower, SOFollowerRobotConfig
+
+from smolmem.errors import SmolMemError
+from smolmem.servo.control_table import RESOLUTION
+from smolmem.servo.safety import CommandLimiter, HealthThresholds, SafetyLimits, StallDetector, no_status_message
+
+logger = logging.getLogger(__name__)
+
+
+@RobotConfig.register_subclass("smolmem_so101_follower")
+@RobotConfig.register_subclass("smolmem_so100_follower")
+@dataclass(kw_only=True)
+class SmolMemSOFollowerConfig(SOFollowerRobotConfig):
+    max_step: float = 15.0  # degrees (gripper: percent) one command may lead the present position
+    max_velocity: float = 240.0  # degrees per second between commands
+    torque_limit: int = 700  # of 1000, every joint
+    stall_current_ma: float = 1200.0
+    stall_seconds: float = 0.5
+    rated_voltage: float = 12.0  # 7.4 for the 7.4 V STS3215 variant
+    health_every_s: float = 1.0
+    return_to_rest: bool = True  # on disconnect, back to the pose at connect before torque goes off
+
+
+class SmolMemSOFollower(SOFollower):
+    config_class = SmolMemSOFollowerConfig
+    name = SOFollower.name  # the same calibration files and dataset robot_type as LeRobot's SO followers
+
+    def __init__(self, config: SmolMemSOFollowerConfig):
+        super().__init__(config)
+        self.limits = SafetyLimits(max_step=config.max_step, max_velocity=config.max_velocity,
+                                   torque_limit=config.torque_limit, stall_current_ma=config.stall_current_ma,
+                                   stall_seconds=config.stall_seconds)
+        self.stall = StallDetector(self.limits)
+        self.health_thresholds = HealthThresholds(rated_voltage=config.rated_voltage)
+        self.health: dict[str, dict[str, float]] = {}
+        self._limiter: CommandLimiter | None = None
+        self._rest: dict[str, float] | None = None
+        self._goal: dict[str, float] = {}
+        self._last_health = 0.0
+        self._warned: set[tuple[str, str]] = set()
+
+    def connect(self, calibrate: bool = True) -> None:
+        try:
+            super().connect(calibrate)
+        except (ConnectionError, RuntimeError) as err:
+            self._close_quietly()
+            raise SmolMemError(self._diagnose(err)) from err
+        self._limiter = CommandLimiter(self.limits, self.envelope())
+        for motor in self.bus.motors:
+            self.bus.write("Torque_Limit", motor, int(self.limits.of("torque_limit", motor)))
+        self._rest = self.bus.sync_read("Present_Position")
+        self._goal = dict(self._rest)
+        self.stall.reset()
+        self.check_health(force=True)
+
+    def envelope(self) -> dict[str, tuple[float, float]]:
+        """Each joint's calibrated range in the follower's units."""
+        out = {}
+        for motor, cal in self.calibration.items():
+            if motor == "gripper":
+                out[motor] = (0.0, 100.0)
+            elif self.config.use_degrees:
+                mid = (cal.range_min + cal.range_max) / 2
+                out[motor] = ((cal.range_min - mid) * 360 / (RESOLUTION - 1), (cal.range_max - mid) * 360 / (RESOLUTION - 1))
+            else:
+                out[motor] = (-100.0, 100.0)
+        return out
+
+    def _diagnose(self, err: Exception) -> str:
+        try:
+            for motor, m in self.bus.motors.items():
+                if self.bus.ping(motor, num_retry=1) is None:
+                    return no_status_message(motor, m.id, self.config.port)
+        except Exception:  # the port itself cannot be opened: LeRobot's message says so
+            pass
+        return f"{self} on {self.config.port}: {err}"
+
+    def _close_quietly(self) -> None:
+        try:
+            if self.bus.is_connected:
+                self.bus.disconnect(disable_torque=True)
+        except Exception:
+            logger.debug("closing the bus after a failed connect failed too", exc_info=True)
+
+    def torque_off(self) -> None:
+        """Best effort, whatever state the bus is in."""
+        try:
+            self.bus.disable_torque(num_retry=2)
+        except Exception:
+            logger.exception("could not switch torque off on %s: switch the arm's power off", self.config.port)
+
+    def check_health(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last_health < self.config.health_every_s:
+            return
+        self._last_health = now
+        volts = self.bus.sync_read("Present_Voltage", normalize=False)
+        temps = self.bus.sync_read("Present_Temperature", normalize=False)
+        for motor in self.bus.motors:
+            v, t = volts[motor] / 10.0, float(temps[motor])
+            self.health[motor] = {"voltage": v, "temperature": t}
+            verdict, why = self.health_thresholds.judge(v, t)
+            if verdict == "stop":
+                self.torque_off()
+                raise SmolMemError(f"'{motor}' (ID {self.bus.motors[motor].id}): {why}; torque is off on every joint")
+            if verdict == "warn" and (motor, why.split()[0]) not in self._warned:
+                self._warned.add((motor, why.split()[0]))
+                logger.warning("'%s': %s", motor, why)
+
+    def send_action(self, action: dict) -> dict:
+        if self.stall.latched:
+            raise SmolMemError(f"'{self.stall.latched}' stalled earlier and torque is off: free the joint, then "
+                               "reconnect the robot")
+        try:
+            now = time.monotonic()
+            goal = {k.removesuffix(".pos"): float(v) for k, v in action.items() if k.endswith(".pos")}
+            present = self.bus.sync_read("Present_Position", num_retry=self.config.num_read_retries)
+            current = self.bus.sync_read("Present_Current", normalize=False)
+            error = {m: self._goal.get(m, present[m]) - present[m] for m in present}
+            stalled = self.stall.update(current, error, now)
+            if stalled:
+                self.torque_off()
+                raise SmolMemError(f"'{stalled}' (ID {self.bus.motors[stalled].id}) stalled: over "
+                                   f"{self.limits.of('stall_current_ma', stalled):.0f} mA while {error[stalled]:.1f} "
+                                   f"from its goal for {self.limits.stall_seconds} s (blocked, gripping too hard or a "
+                                   "stripped gear); torque is off on every joint")
+            self.check_health()
+            goal, notes = self._limiter.limit(goal, present, now)
+            if notes:
+                logger.debug("limited: %s", ", ".join(notes))
+            self.bus.sync_write("Goal_Position", goal)
+            self._goal.update(goal)
+            return {f"{m}.pos": v for m, v in goal.items()}
+        except SmolMemError:
+            raise
+        except BaseException:
+            self.torque_off()
+            raise
+
+    def disconnect(self) -> None:
+        try:
+            if self.config.return_to_rest and self._rest and not self.stall.latched and self.bus.is_connected:
+                self._return_to_rest()
+        finally:
+            super().disconnect()
+
+    def _return_to_rest(self, timeout_s: float = 4.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            present = self.bus.sync_read("Present_Position")
+            if all(abs(present[m] - self._rest[m]) < 2.0 for m in self._rest):
+                return
+            goal, _ = self._limiter.limit(dict(self._rest), present, time.monotonic())
+            self.bus.sync_write("Goal_Position", goal)
+            time.sleep(1 / 30)
+        logger.warning("%s did not reach its rest pose in %.0f s; torque goes off where it is", self, timeout_s)

@@ -1,0 +1,123 @@
+"""`smolmem_so101_follower` on the emulated bus: limits, torque limits, stall protection, health stops, a servo
+that does not answer, and the return to rest on disconnect."""
+
+import json
+import logging
+import time
+
+import pytest
+
+from smolmem.errors import SmolMemError
+from smolmem.servo.emulator import Fault, ServoBus, so_arm_servos
+from smolmem.servo.twin_coupling import twin_calibration
+
+ACTION = ("shoulder_pan", "shoulder_lift", "elbow_flex", "wrist_flex", "wrist_roll", "gripper")
+
+
+@pytest.fixture
+def arm(tmp_path):
+    """(bus, make_robot(**config))."""
+    from smolmem.lerobot_plugins.safe_follower import SmolMemSOFollower, SmolMemSOFollowerConfig
+
+    cal = twin_calibration("so101")
+    (tmp_path / "arm.json").write_text(json.dumps(cal))
+    buses, robots = [], []
+
+    def make(faults: dict[int, Fault] | None = None, **config):
+        servos = so_arm_servos(calibration=cal)
+        for sid, f in (faults or {}).items():
+            servos[sid].add_fault(f)
+        bus = ServoBus(servos)
+        buses.append(bus)
+        robot = SmolMemSOFollower(SmolMemSOFollowerConfig(port=bus.port, id="arm", calibration_dir=tmp_path, **config))
+        robots.append(robot)
+        return bus, robot
+
+    yield make
+    for r in robots:
+        if r.bus.is_connected:
+            r.bus.disconnect(disable_torque=False)
+    for b in buses:
+        b.close()
+
+
+def test_lerobot_builds_it_by_type_name(tmp_path):
+    from lerobot.robots.utils import make_robot_from_config
+
+    from smolmem.lerobot_plugins.safe_follower import SmolMemSOFollower, SmolMemSOFollowerConfig
+
+    robot = make_robot_from_config(SmolMemSOFollowerConfig(port="/dev/null", id="x", calibration_dir=tmp_path))
+    assert isinstance(robot, SmolMemSOFollower) and robot.name == "so_follower"
+    assert set(robot.action_features) == {f"{m}.pos" for m in ACTION}
+
+
+def test_commands_are_held_to_step_velocity_and_envelope_and_every_joint_gets_a_torque_limit(arm):
+    bus, robot = arm(max_step=10.0, torque_limit=600)
+    robot.connect()
+    assert [bus.servo(i).get("Torque_Limit") for i in range(1, 7)] == [600] * 6
+    start = robot.get_observation()["elbow_flex.pos"]
+    sent = robot.send_action({"elbow_flex.pos": start + 60.0})
+    assert sent["elbow_flex.pos"] == pytest.approx(start + 10.0, abs=0.2)
+    sent = robot.send_action({"shoulder_pan.pos": 500.0})
+    lo, hi = robot.envelope()["shoulder_pan"]
+    assert sent["shoulder_pan.pos"] <= hi and hi < 120
+
+
+def test_a_stalled_joint_switches_torque_off_everywhere_and_stays_latched(arm):
+    bus, robot = arm(faults={6: Fault("stall")}, stall_seconds=0.2, max_step=50.0)
+    robot.connect()
+    with pytest.raises(SmolMemError, match=r"'gripper' \(ID 6\) stalled"):
+        for _ in range(40):
+            robot.send_action({"gripper.pos": 90.0})
+            time.sleep(0.03)
+    assert all(bus.servo(i).get("Torque_Enable") == 0 for i in range(1, 7))
+    with pytest.raises(SmolMemError, match="stalled earlier"):
+        robot.send_action({"gripper.pos": 10.0})
+
+
+def test_overheat_stops_and_a_low_supply_warns_once(arm, caplog):
+    bus, robot = arm(faults={4: Fault("overheat", 70)})
+    with pytest.raises(SmolMemError, match=r"'wrist_flex' \(ID 4\): 70 C"):
+        robot.connect()
+    assert all(bus.servo(i).get("Torque_Enable") == 0 for i in range(1, 7))
+    bus2, robot2 = arm(faults={2: Fault("low_voltage", 10.0)})
+    with caplog.at_level(logging.WARNING):
+        robot2.connect()
+        robot2._last_health = 0.0
+        robot2.check_health()
+    assert sum("10.0 V on a 12.0 V servo" in r.message for r in caplog.records) == 1
+
+
+def test_a_servo_that_does_not_answer_is_named_with_the_likely_causes(arm):
+    _, robot = arm(faults={3: Fault("silent")})
+    with pytest.raises(SmolMemError, match=r"'elbow_flex' \(ID 3\) on /dev/pts/\d+ does not answer.*power supply"):
+        robot.connect()
+
+
+def test_disconnect_returns_to_the_connect_pose_then_switches_torque_off(arm):
+    bus, robot = arm(max_step=20.0)
+    robot.connect()
+    rest = robot.get_observation()
+    for _ in range(8):
+        robot.send_action({"shoulder_pan.pos": rest["shoulder_pan.pos"] + 40.0})
+        time.sleep(0.03)
+    assert robot.get_observation()["shoulder_pan.pos"] > rest["shoulder_pan.pos"] + 20
+    robot.disconnect()
+    s = bus.servo(1)
+    assert s.get("Torque_Enable") == 0
+    mid = (s.get("Min_Position_Limit") + s.get("Max_Position_Limit")) / 2
+    assert (s.get("Present_Position") - mid) * 360 / 4095 == pytest.approx(rest["shoulder_pan.pos"], abs=2.5)
+
+
+def test_an_exception_mid_command_switches_torque_off(arm, monkeypatch):
+    bus, robot = arm()
+    robot.connect()
+    robot.send_action({"elbow_flex.pos": 5.0})
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(robot.bus, "sync_write", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        robot.send_action({"elbow_flex.pos": 6.0})
+    assert all(bus.servo(i).get("Torque_Enable") == 0 for i in range(1, 7))
