@@ -26,11 +26,25 @@ def add_parser(sub) -> None:
                    help="also write the calibration for robot id ID where LeRobot looks for it "
                         "(so lerobot-teleoperate --robot.id=ID needs no calibration step)")
     e.add_argument("--leader", action="store_true", help="a second bus for the leader arm (second line)")
-    e.add_argument("--voltage", type=float, default=12.0, help="supply voltage the servos read (default 12.0)")
+    e.add_argument("--motor-voltage", type=float, default=7.4, choices=[7.4, 12.0],
+                   help="the STS3215 variant: 7.4 (the kit's, on a 5 V supply; default) or 12 (on 12 V)")
+    e.add_argument("--supply", type=float, default=None, help="supply voltage the servos read (default: the variant's)")
     e.add_argument("--fault", action="append", default=[], metavar="ID:KIND[=VALUE]",
                    help="inject a fault into servo ID: silent, bad_checksum, partial, id_clash, wrong_model, "
                         "wrong_firmware, overheat, low_voltage, high_voltage, overload, stall (repeat)")
     e.set_defaults(func=cmd_emulate)
+    d = s.add_parser("doctor", help="check every servo on a port: model, firmware, voltage, temperature, limits",
+                     description="Pings IDs 1-6 (or --ids) and prints a table with a verdict and the fix per servo. "
+                                 "Exit code 1 if any servo needs attention.")
+    d.add_argument("--port", required=True, help="the arm's serial port (smolmem hw find lists them)")
+    d.add_argument("--ids", default="1,2,3,4,5,6", help="servo IDs to check (default 1-6)")
+    d.add_argument("--motor-voltage", type=float, default=7.4, choices=[7.4, 12.0],
+                   help="the STS3215 variant: 7.4 (the SO-101 kit's, on a 5 V supply; default) or 12")
+    d.add_argument("--json", action="store_true", help="print the reports as JSON")
+    d.set_defaults(func=cmd_doctor)
+    f = s.add_parser("find", help="find the serial ports where SO-arm servos answer (no unplugging needed)")
+    f.add_argument("--ports", default=None, help="comma-separated ports to try (default: every USB serial port)")
+    f.set_defaults(func=cmd_find)
 
 
 def parse_fault(text: str):
@@ -59,7 +73,7 @@ def cmd_emulate(args) -> int:
         calibration = twin_calibration(args.arm)
     faults = [parse_fault(f) for f in args.fault]
     coupling = TwinCoupling(args.arm, args.task, calibration) if args.twin else None
-    servos = so_arm_servos(calibration=calibration, voltage=args.voltage,
+    servos = so_arm_servos(calibration=calibration, motor_voltage=args.motor_voltage, supply=args.supply,
                            present=dict.fromkeys(calibration, 2048))
     for sid, fault in faults:
         if sid not in servos:
@@ -67,7 +81,8 @@ def cmd_emulate(args) -> int:
         servos[sid].add_fault(fault)
     buses = [ServoBus(servos, coupling)]
     if args.leader:
-        buses.append(ServoBus(so_arm_servos(calibration=calibration, voltage=args.voltage)))
+        buses.append(ServoBus(so_arm_servos(calibration=calibration, motor_voltage=args.motor_voltage,
+                                            supply=args.supply)))
     if args.write_calibration:
         from lerobot.robots.so_follower import SO101Follower
         from lerobot.teleoperators.so_leader import SO101Leader
@@ -92,4 +107,32 @@ def cmd_emulate(args) -> int:
         for bus in buses:
             bus.close()
     print("stopped", file=sys.stderr)
+    return 0
+
+
+def cmd_doctor(args) -> int:
+    from smolmem.servo.doctor import examine, format_reports, report_dicts
+
+    try:
+        ids = [int(i) for i in args.ids.split(",") if i.strip()]
+    except ValueError as err:
+        raise SmolMemError(f"--ids {args.ids!r} is not a comma-separated list of numbers") from err
+    reports = examine(args.port, ids, args.motor_voltage)
+    print(json.dumps(report_dicts(reports), indent=2) if args.json else format_reports(args.port, reports))
+    return 0 if all(r.verdict == "ok" for r in reports) else 1
+
+
+def cmd_find(args) -> int:
+    from smolmem.servo.doctor import find_arms
+
+    ports = [p for p in (args.ports or "").split(",") if p] or None
+    found = find_arms(ports)
+    arms = {p: ids for p, ids in found.items() if ids}
+    if not arms:
+        print("no servos answered on " + (", ".join(found) or "any serial port") + ": is the arm powered and its "
+              "USB cable plugged in? (on Linux: are you in the dialout group?)")
+        return 1
+    for port, ids in arms.items():
+        kind = "an SO arm (IDs 1-6)" if ids == list(range(1, 7)) else f"servos {ids}"
+        print(f"{port}: {kind}")
     return 0

@@ -19,7 +19,8 @@ from lerobot.robots.config import RobotConfig
 from lerobot.robots.so_follower import SOFollower, SOFollowerRobotConfig
 
 from smolmem.errors import SmolMemError
-from smolmem.servo.control_table import RESOLUTION
+from smolmem.servo.control_table import FIELDS, RESOLUTION
+from smolmem.servo.protocol import error_text
 from smolmem.servo.safety import CommandLimiter, HealthThresholds, SafetyLimits, StallDetector, no_status_message
 
 logger = logging.getLogger(__name__)
@@ -34,7 +35,7 @@ class SmolMemSOFollowerConfig(SOFollowerRobotConfig):
     torque_limit: int = 700  # of 1000, every joint
     stall_current_ma: float = 1200.0
     stall_seconds: float = 0.5
-    rated_voltage: float = 12.0  # 7.4 for the 7.4 V STS3215 variant
+    motor_voltage: float = 7.4  # the STS3215 variant: 7.4 (the SO-101 kit's, on its 5 V supply) or 12
     health_every_s: float = 1.0
     return_to_rest: bool = True  # on disconnect, back to the pose at connect before torque goes off
 
@@ -49,7 +50,7 @@ class SmolMemSOFollower(SOFollower):
                                    torque_limit=config.torque_limit, stall_current_ma=config.stall_current_ma,
                                    stall_seconds=config.stall_seconds)
         self.stall = StallDetector(self.limits)
-        self.health_thresholds = HealthThresholds(rated_voltage=config.rated_voltage)
+        self.health_thresholds = HealthThresholds(motor_voltage=config.motor_voltage)
         self.health: dict[str, dict[str, float]] = {}
         self._limiter: CommandLimiter | None = None
         self._rest: dict[str, float] | None = None
@@ -61,8 +62,9 @@ class SmolMemSOFollower(SOFollower):
         try:
             super().connect(calibrate)
         except (ConnectionError, RuntimeError) as err:
+            why = self._diagnose(err)
             self._close_quietly()
-            raise SmolMemError(self._diagnose(err)) from err
+            raise SmolMemError(why) from err
         self._limiter = CommandLimiter(self.limits, self.envelope())
         for motor in self.bus.motors:
             self.bus.write("Torque_Limit", motor, int(self.limits.of("torque_limit", motor)))
@@ -85,12 +87,23 @@ class SmolMemSOFollower(SOFollower):
         return out
 
     def _diagnose(self, err: Exception) -> str:
+        """Which servo failed the connect, and why: no status packet at all, or status error bits."""
+        ph, port = self.bus.packet_handler, self.bus.port_handler
         try:
             for motor, m in self.bus.motors.items():
-                if self.bus.ping(motor, num_retry=1) is None:
+                _, comm, error = ph.ping(port, m.id)
+                if comm != 0:
+                    _, comm, error = ph.ping(port, m.id)  # one retry: a single lost packet is not a dead servo
+                if comm != 0:
                     return no_status_message(motor, m.id, self.config.port)
-        except Exception:  # the port itself cannot be opened: LeRobot's message says so
-            pass
+                if error:
+                    volts, _, _ = ph.read1ByteTxRx(port, m.id, FIELDS["Present_Voltage"].address)
+                    temp, _, _ = ph.read1ByteTxRx(port, m.id, FIELDS["Present_Temperature"].address)
+                    _, why = self.health_thresholds.judge(volts / 10, float(temp))
+                    return (f"servo '{motor}' (ID {m.id}) on {self.config.port} reports {error_text(error)}"
+                            + (f": {why}" if why else ""))
+        except Exception:  # the port itself cannot be used: LeRobot's message says so
+            logger.debug("diagnosis failed", exc_info=True)
         return f"{self} on {self.config.port}: {err}"
 
     def _close_quietly(self) -> None:

@@ -66,6 +66,7 @@ class EmulatedServo:
     _t: float = field(default_factory=time.monotonic)
     _pending: tuple[int, bytes] | None = None
     _stall_since: float | None = None
+    _supply: int = ct.DEFAULTS["Present_Voltage"]
 
     def __post_init__(self) -> None:
         if not self.table:
@@ -86,13 +87,15 @@ class EmulatedServo:
         self.table[f.address:f.address + f.size] = ct.encode(f, int(value))
 
     def add_fault(self, fault: Fault) -> None:
+        if not any(f.kind.endswith("_voltage") for f in self.faults):
+            self._supply = self.get("Present_Voltage")
         self.faults.append(fault)
         self._apply_static(fault)
 
     def clear_faults(self) -> None:
         self.faults.clear()
         self.set("Present_Temperature", ct.DEFAULTS["Present_Temperature"])
-        self.set("Present_Voltage", ct.DEFAULTS["Present_Voltage"])
+        self.set("Present_Voltage", self._supply)
         self.set("Model_Number", ct.STS3215_MODEL)
         self.set("Firmware_Minor_Version", ct.DEFAULTS["Firmware_Minor_Version"])
 
@@ -192,13 +195,19 @@ class EmulatedServo:
             self._apply_static(f)
 
 
+SUPPLY = {7.4: 5.0, 12.0: 12.0}  # what SO-ARM kits power each STS3215 variant with
+MAX_VOLTAGE_LIMIT = {7.4: 80, 12.0: 140}  # 0.1 V
+
+
 def so_arm_servos(present: dict[str, int] | None = None, calibration: dict[str, dict] | None = None,
-                  voltage: float = 12.0) -> dict[int, EmulatedServo]:
-    """IDs 1-6 with LeRobot's SO-100/SO-101 motor order; `calibration` (LeRobot's file) preloads the EEPROM."""
+                  motor_voltage: float = 7.4, supply: float | None = None) -> dict[int, EmulatedServo]:
+    """IDs 1-6 with LeRobot's SO-100/SO-101 motor order, of the 7.4 V (the kit's, on 5 V) or 12 V variant;
+    `calibration` (LeRobot's file) preloads the EEPROM."""
     servos = {}
     for i, motor in enumerate(SO_ARM_MOTORS, start=1):
         s = EmulatedServo(i)
-        s.set("Present_Voltage", int(round(voltage * 10)))
+        s.set("Max_Voltage_Limit", MAX_VOLTAGE_LIMIT[motor_voltage])
+        s.set("Present_Voltage", int(round((supply or SUPPLY[motor_voltage]) * 10)))
         if calibration and motor in calibration:
             c = calibration[motor]
             for name, key in (("Homing_Offset", "homing_offset"), ("Min_Position_Limit", "range_min"),

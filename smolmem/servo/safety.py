@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from smolmem.errors import SmolMemError
 from smolmem.servo.control_table import CURRENT_MA_PER_UNIT
 
 NO_STATUS_CAUSES = ("the power supply is off or the wrong voltage (7.4 V motors on 12 V, or the reverse)",
@@ -93,27 +94,38 @@ class StallDetector:
         self.latched = None
 
 
+# The supply each STS3215 variant runs on in SO-ARM kits: 7.4 V motors on the kit's 5 V supply (up to a 2S
+# battery's 8.4 V), 12 V motors on a 12 V supply.
+SUPPLY_WINDOW = {7.4: (4.8, 8.4), 12.0: (10.5, 12.9)}
+
+
 @dataclass
 class HealthThresholds:
-    rated_voltage: float = 12.0  # 12 V STS3215 (the 7.4 V variant: 7.4)
-    voltage_warn: float = 0.15  # fraction off the rating that warns
-    voltage_stop: float = 0.30  # ... and that stops
+    motor_voltage: float = 7.4  # the motors' variant: 7.4 (the SO-101 kit's) or 12
     temperature_warn_c: float = 55.0
     temperature_stop_c: float = 65.0
 
+    def __post_init__(self) -> None:
+        if self.motor_voltage not in SUPPLY_WINDOW:
+            raise SmolMemError(f"motor voltage {self.motor_voltage} V: STS3215 servos come as 7.4 V or 12 V")
+
     def judge(self, voltage: float, temperature: float) -> tuple[str, str]:
         """('ok' | 'warn' | 'stop', why)."""
-        off = abs(voltage - self.rated_voltage) / self.rated_voltage
+        lo, hi = SUPPLY_WINDOW[self.motor_voltage]
+        variant = f"{self.motor_voltage:g} V servo"
         if temperature >= self.temperature_stop_c:
             return "stop", (f"{temperature:.0f} C (stops at {self.temperature_stop_c:.0f} C): let it cool, check for a "
                             "stiff joint")
-        if off >= self.voltage_stop:
-            return "stop", (f"{voltage:.1f} V on a {self.rated_voltage:.1f} V servo: check the power supply "
-                            "(7.4 V and 12 V motors need different supplies)")
+        if voltage > hi + 0.5:
+            return "stop", (f"{voltage:.1f} V on a {variant} (at most {hi:g} V): a supply for the other motor variant? "
+                            "7.4 V motors take the kit's 5 V supply, 12 V motors a 12 V one; set the variant with "
+                            "motor_voltage if these are 12 V motors")
+        if voltage < 4.0:
+            return "stop", f"{voltage:.1f} V on a {variant}: the supply is off, overloaded or badly connected"
         if temperature >= self.temperature_warn_c:
             return "warn", f"{temperature:.0f} C (warns at {self.temperature_warn_c:.0f} C)"
-        if off >= self.voltage_warn:
-            return "warn", f"{voltage:.1f} V on a {self.rated_voltage:.1f} V servo"
+        if not lo <= voltage <= hi:
+            return "warn", f"{voltage:.1f} V on a {variant} (expected {lo:g}-{hi:g} V)"
         return "ok", ""
 
 

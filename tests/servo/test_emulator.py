@@ -229,3 +229,23 @@ def test_a_follower_on_the_twin_coupled_bus_moves_the_twin(tmp_path):
             assert obs["shoulder_pan.pos"] == pytest.approx(float(q[0]), abs=0.2)
         finally:
             robot.disconnect()
+
+
+def test_doctor_and_find_report_each_servo_with_the_fix():
+    from smolmem.servo.doctor import examine, find_arms, format_reports
+
+    servos = so_arm_servos(calibration=CALIBRATION)
+    servos[2].add_fault(Fault("silent"))
+    servos[4].add_fault(Fault("wrong_firmware", 9))
+    servos[5].add_fault(Fault("high_voltage", 12.0))  # 7.4 V motors on a 12 V supply
+    with ServoBus(servos) as bus:
+        reports = {r.servo_id: r for r in examine(bus.port)}
+        assert reports[1].limits == (758, 3292) and reports[1].homing_offset == -1470 and reports[1].model == 777
+        assert [f.split(" (")[0] for f in reports[1].fixes] == ["firmware differs between servos"]  # 4's, for all
+        assert reports[2].verdict == "no answer" and "same ID" in reports[2].fixes[0]
+        assert any("firmware differs" in f for f in reports[4].fixes)
+        assert any("12.0 V on a 7.4 V servo" in f for f in reports[5].fixes) and reports[5].voltage == 12.0
+        assert reports[1].voltage == 5.0  # the kit's 5 V supply
+        text = format_reports(bus.port, list(reports.values()))
+        assert "NO ANSWER" in text and "need attention" in text
+        assert find_arms([bus.port, "/dev/does-not-exist"]) == {bus.port: [1, 3, 4, 5, 6]}

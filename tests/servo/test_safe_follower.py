@@ -80,12 +80,19 @@ def test_overheat_stops_and_a_low_supply_warns_once(arm, caplog):
     with pytest.raises(SmolMemError, match=r"'wrist_flex' \(ID 4\): 70 C"):
         robot.connect()
     assert all(bus.servo(i).get("Torque_Enable") == 0 for i in range(1, 7))
-    bus2, robot2 = arm(faults={2: Fault("low_voltage", 10.0)})
+    bus2, robot2 = arm(faults={2: Fault("low_voltage", 4.5)})
     with caplog.at_level(logging.WARNING):
         robot2.connect()
         robot2._last_health = 0.0
         robot2.check_health()
-    assert sum("10.0 V on a 12.0 V servo" in r.message for r in caplog.records) == 1
+    assert sum("4.5 V on a 7.4 V servo" in r.message for r in caplog.records) == 1
+
+
+def test_seven_volt_motors_on_a_twelve_volt_supply_stop_at_connect(arm):
+    bus, robot = arm(faults={i: Fault("high_voltage", 12.0) for i in range(1, 7)})
+    with pytest.raises(SmolMemError, match=r"'shoulder_pan' \(ID 1\).*input voltage: 12.0 V on a 7.4 V servo.*motor_voltage"):
+        robot.connect()
+    assert all(bus.servo(i).get("Torque_Enable") == 0 for i in range(1, 7))
 
 
 def test_a_servo_that_does_not_answer_is_named_with_the_likely_causes(arm):
@@ -121,3 +128,13 @@ def test_an_exception_mid_command_switches_torque_off(arm, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         robot.send_action({"elbow_flex.pos": 6.0})
     assert all(bus.servo(i).get("Torque_Enable") == 0 for i in range(1, 7))
+
+
+@pytest.mark.parametrize("motor,volts,temp,verdict", [
+    (7.4, 5.0, 30, "ok"), (7.4, 12.0, 30, "stop"), (7.4, 4.5, 30, "warn"), (7.4, 3.0, 30, "stop"),
+    (12.0, 12.0, 30, "ok"), (12.0, 5.0, 30, "warn"), (12.0, 12.0, 58, "warn"), (12.0, 12.0, 66, "stop"),
+])
+def test_health_verdicts_follow_the_motor_variant(motor, volts, temp, verdict):
+    from smolmem.servo.safety import HealthThresholds
+
+    assert HealthThresholds(motor_voltage=motor).judge(volts, temp)[0] == verdict
