@@ -4,6 +4,7 @@ device path that LeRobot's `so101_follower` / `so100_follower` and leaders open 
 from __future__ import annotations
 
 import json
+import signal
 import sys
 import threading
 from pathlib import Path
@@ -99,10 +100,11 @@ def cmd_emulate(args) -> int:
         print(bus.port, flush=True)
     print(f"serving an emulated {args.arm} bus{' coupled to the twin' if coupling else ''}"
           f"{' and a leader bus' if args.leader else ''}; Ctrl-C stops", file=sys.stderr, flush=True)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):  # also when started in the background, where SIGINT is ignored
+        signal.signal(sig, lambda *_: stop.set())
     try:
-        threading.Event().wait()
-    except KeyboardInterrupt:
-        pass
+        stop.wait()
     finally:
         for bus in buses:
             bus.close()

@@ -249,3 +249,30 @@ def test_doctor_and_find_report_each_servo_with_the_fix():
         text = format_reports(bus.port, list(reports.values()))
         assert "NO ANSWER" in text and "need attention" in text
         assert find_arms([bus.port, "/dev/does-not-exist"]) == {bus.port: [1, 3, 4, 5, 6]}
+
+
+@pytest.mark.slow
+def test_lerobot_teleoperate_runs_the_safe_follower_on_the_emulated_twin(tmp_path):
+    """`smolmem hw emulate --twin --leader` in its own process, then LeRobot's own CLI against its two ports."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    bin_dir = Path(sys.executable).parent
+    env = {**os.environ, "HF_LEROBOT_CALIBRATION": str(tmp_path / "calibration"), "MUJOCO_GL": "egl"}
+    emu = subprocess.Popen([str(bin_dir / "smolmem"), "hw", "emulate", "--twin", "--leader", "--write-calibration", "t"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        follower, leader = emu.stdout.readline().strip(), emu.stdout.readline().strip()
+        assert follower.startswith("/dev/") and leader.startswith("/dev/")
+        proc = subprocess.run([str(bin_dir / "lerobot-teleoperate"), "--robot.type=smolmem_so101_follower",
+                               f"--robot.port={follower}", "--robot.id=t", "--teleop.type=so101_leader",
+                               f"--teleop.port={leader}", "--teleop.id=t", "--teleop_time_s=2"],
+                              capture_output=True, text=True, timeout=120, env=env)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        assert "SmolMemSOFollower disconnected" in proc.stderr + proc.stdout
+    finally:
+        emu.send_signal(signal.SIGTERM)
+        assert emu.wait(timeout=10) == 0
