@@ -105,7 +105,7 @@ def test_demo_refuses_to_mix_settings_in_one_folder(tmp_path):
     assert proc.returncode == 2 and "other settings" in proc.stderr
 
 
-def test_budget_scales_the_plan():
+def test_budget_scales_the_plans_time_model_not_a_run():
     """The plan's sizes and its time model, on a faked bf16 machine (the time model is constants measured on
     one: this checks the arithmetic, not a run)."""
     from test_numerics import AMX_XEON

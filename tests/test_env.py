@@ -6,7 +6,7 @@ import pytest
 
 import smolmem.sim  # noqa: F401
 from smolmem.errors import SmolMemError
-from smolmem.sim.env import TwinEnv
+from smolmem.sim.env import CAMERAS, TwinEnv
 from smolmem.sim.tasks import TASKS
 
 ALL_IDS = [f"smolmem/{r}{t}-v0" for r in ("SO101", "SO100") for t in TASKS]
@@ -81,7 +81,12 @@ def test_cue_recall_frames_identical_after_cue_whatever_the_cue():
             obs, *_ = env.step(a)
             frames.append(obs)
         runs.append(frames)
+    assert set(runs[0][0]["pixels"]) == set(CAMERAS)  # every camera the twin has
     for t in range(len(runs[0])):
+        for cam in CAMERAS:
+            same = [np.array_equal(runs[0][t]["pixels"][cam], r[t]["pixels"][cam]) for r in runs[1:]]
+            if t >= 5:
+                assert all(same), f"frame {t} of the {cam} camera reveals the cue"
         same = [np.array_equal(runs[0][t]["pixels"]["top"], r[t]["pixels"]["top"]) for r in runs[1:]]
         same += [np.array_equal(runs[0][t]["agent_pos"], r[t]["agent_pos"]) for r in runs[1:]]
         if t < 5:

@@ -93,9 +93,10 @@ def test_smolmem_eval_agrees_with_lerobot_eval(tiny_smolmem, tmp_path):
     mine = json.loads((ours / "eval_info.json").read_text())
     ref = json.loads((theirs / "eval_info.json").read_text())
     assert [e["seed"] for e in mine["per_episode"]] == list(range(seed, seed + n))
-    ref_eps = [e for group in ref.values() if isinstance(group, dict) for e in group.get("per_episode", [])]
-    if ref_eps:
-        assert [bool(e["success"]) for e in ref_eps] == [e["success"] for e in mine["per_episode"]]
+    # LeRobot 0.6.1 keeps per-episode outcomes in per_task[i]["metrics"]["successes"]
+    ref_success = [bool(s) for t in ref["per_task"] for s in t["metrics"]["successes"]]
+    assert len(ref_success) == n, f"lerobot-eval's eval_info.json has no per-episode results: {list(ref)}"
+    assert ref_success == [e["success"] for e in mine["per_episode"]]
     # the trajectories themselves: every frame of lerobot-eval's videos (top camera) matches ours, up to
     # video compression, and differs from another seed's
     import av

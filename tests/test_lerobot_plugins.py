@@ -115,7 +115,14 @@ def test_lerobot_eval_in_the_twin(act_checkpoint, tmp_path):
           "--env.task=SO101CueRecall-v0", "--env.image_size=64", "--eval.n_episodes=1", "--eval.batch_size=1",
           "--policy.device=cpu", f"--output_dir={eval_out}"], cwd=tmp_path)
     info = json.loads((eval_out / "eval_info.json").read_text())
-    assert info["overall"]["n_episodes"] == 1 and 0.0 <= info["overall"]["pc_success"] <= 100.0
+    assert info["overall"]["n_episodes"] == 1
+    metrics = info["per_task"][0]["metrics"]
+    assert len(metrics["successes"]) == 1
+    # the twin's reward is 1 on success and 0 otherwise, so LeRobot's bookkeeping must agree with the env's
+    assert info["overall"]["pc_success"] == 100.0 * bool(metrics["successes"][0])
+    assert (metrics["max_rewards"][0] == 1.0) == bool(metrics["successes"][0])
+    video = Path(metrics["video_paths"][0])
+    assert video.is_file() and video.stat().st_size > 1000, "lerobot-eval rendered no video of the twin"
 
 
 @pytest.mark.slow

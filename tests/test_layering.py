@@ -1,0 +1,65 @@
+"""Which smolmem packages may import which (every import, lazy ones inside functions included)."""
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent / "smolmem"
+SHARED = {"errors", "paths", "numerics"}
+
+
+def imports_of(package: str) -> dict[str, set[str]]:
+    """module path -> the smolmem top-level packages it imports."""
+    out = {}
+    for file in sorted((ROOT / package).rglob("*.py")):
+        found = set()
+        for node in ast.walk(ast.parse(file.read_text())):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                names = [node.module]
+            for name in names:
+                parts = name.split(".")
+                if parts[0] == "smolmem" and len(parts) > 1:
+                    found.add(parts[1])
+        out[str(file.relative_to(ROOT))] = found - {package}
+    return out
+
+
+def offenders(package: str, forbidden: set[str], allowed: dict[str, set[str]] | None = None) -> dict[str, set[str]]:
+    allowed = allowed or {}
+    return {m: bad for m, deps in imports_of(package).items() if (bad := (deps & forbidden) - allowed.get(m, set()))}
+
+
+CAPABILITIES = {"policy", "sim", "perception", "training", "evaluate", "curate", "servo", "viz"}
+JOBS_AND_UP = {"demo", "cli", "lerobot_plugins"}
+
+
+def test_curation_stands_on_lerobot_alone():
+    assert offenders("curate", (CAPABILITIES | JOBS_AND_UP) - {"curate"}) == {}
+
+
+def test_servos_know_nothing_of_policies_or_datasets():
+    assert offenders("servo", (CAPABILITIES | JOBS_AND_UP) - {"servo"},
+                     allowed={"servo/twin_coupling.py": {"sim"}}) == {}
+
+
+@pytest.mark.parametrize("package", sorted(CAPABILITIES))
+def test_no_capability_imports_the_cli_or_the_demo(package):
+    assert offenders(package, {"cli", "demo"}) == {}
+
+
+def test_the_twin_does_not_import_policies_or_training():
+    assert offenders("sim", {"policy", "training", "evaluate", "curate", "servo"}) == {}
+
+
+@pytest.mark.xfail(strict=True, reason="issue 22: policy/env_state_noise.py and perceived_layout.py still import sim")
+def test_policy_never_imports_the_simulator():
+    assert offenders("policy", {"sim"}) == {}
+
+
+@pytest.mark.xfail(strict=True, reason="issue 22: sim/env.py still loads the layout perception")
+def test_the_simulator_never_imports_perception():
+    assert offenders("sim", {"perception"}) == {}
