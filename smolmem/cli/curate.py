@@ -7,6 +7,7 @@ Every subcommand names its dataset as `smolmem sim record` does (--repo-id, --ro
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 from smolmem.errors import SmolMemError
@@ -96,6 +97,12 @@ def add_parser(sub) -> None:
     c.set_defaults(func=cmd_push)
 
 
+def _quiet(args) -> None:
+    """LeRobot's editing functions draw a bar per video file and per table: the console shows smolmem's lines."""
+    if not getattr(args, "verbose", False):
+        os.environ.setdefault("TQDM_DISABLE", "1")
+
+
 def _source(p) -> None:
     p.add_argument("--repo-id", default="local/dataset", help="dataset id, USER/NAME")
     p.add_argument("--root", type=Path, default=None, help="local dataset folder (default: LeRobot's cache of the id)")
@@ -133,20 +140,33 @@ def _where(args) -> str:
     return "(dry run: nothing written)" if args.dry_run else f"-> {args.out_root or args.root or args.repo_id}"
 
 
-def _bar(desc: str, unit: str):
-    from tqdm import tqdm
+class _Bar:
+    """A progress bar that appears with the first progress report (not before a model has loaded)."""
 
-    bar = tqdm(desc=desc, unit=unit, total=0)
+    def __init__(self, desc: str, unit: str):
+        self.desc, self.unit, self.bar = desc, unit, None
 
-    def progress(done: int, total: int) -> None:
-        bar.total = total
-        bar.n = done
-        bar.refresh()
+    def __call__(self, done: int, total: int) -> None:
+        if self.bar is None:
+            from tqdm import tqdm
 
-    return bar, progress
+            self.bar = tqdm(desc=self.desc, unit=self.unit, total=total, disable=False)  # LeRobot's bars are off
+        self.bar.total = total
+        self.bar.n = done
+        self.bar.refresh()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _bar(desc: str, unit: str) -> tuple[_Bar, _Bar]:
+    bar = _Bar(desc, unit)
+    return bar, bar
 
 
 def cmd_inspect(args) -> int:
+    _quiet(args)
     from smolmem.curate.inspection import format_report
     from smolmem.curate.operations import inspect
 
@@ -156,6 +176,7 @@ def cmd_inspect(args) -> int:
 
 
 def cmd_validate(args) -> int:
+    _quiet(args)
     from smolmem.curate.operations import validate
     from smolmem.curate.validation import format_validation
 
@@ -167,6 +188,7 @@ def cmd_validate(args) -> int:
 
 
 def cmd_repair(args) -> int:
+    _quiet(args)
     from smolmem.curate.operations import repair
     from smolmem.curate.validation import KINDS, format_validation
 
@@ -186,6 +208,7 @@ def cmd_repair(args) -> int:
 
 
 def cmd_cameras(args) -> int:
+    _quiet(args)
     from smolmem.curate.cameras import parse_map
     from smolmem.curate.operations import rename_cameras
 
@@ -198,6 +221,7 @@ def cmd_cameras(args) -> int:
 
 
 def cmd_units(args) -> int:
+    _quiet(args)
     from smolmem.curate.operations import units
 
     finding, done = units(args.repo_id, args.root, _target_of(args), args.to, args.calibration, args.declare, args.assume)
@@ -207,6 +231,7 @@ def cmd_units(args) -> int:
 
 
 def cmd_caption(args) -> int:
+    _quiet(args)
     from smolmem.curate import captions
     from smolmem.curate.operations import caption
 
@@ -226,6 +251,7 @@ def cmd_caption(args) -> int:
 
 
 def cmd_merge(args) -> int:
+    _quiet(args)
     from smolmem.curate.merge import Source
     from smolmem.curate.operations import merge
 
@@ -246,6 +272,7 @@ def cmd_merge(args) -> int:
 
 
 def cmd_push(args) -> int:
+    _quiet(args)
     from smolmem.curate.push import push_dataset, render_description
     from smolmem.curate.store import open_dataset, open_meta
 
