@@ -3,7 +3,8 @@
     .venv/bin/python benchmarks/curation.py [--max-episodes 1280] [--vlm-arch ../shared/bench/smolvlm2-500m-arch]
 
 1. `cameras` on twin datasets of 10 ... --max-episodes episodes (a recorded one, doubled by LeRobot's merge), to a
-   new folder; reference: copying the dataset folder (what any rewrite of the videos costs at least).
+   new folder, with and without the final check that the result loads (LeRobot reads the frame tables there);
+   reference: copying the dataset folder (what any rewrite of the videos costs at least).
 2. `validate` (frame tables + every video frame decoded once); reference: reading the same frames through
    `LeRobotDataset[i]`, as a training loader does.
 3. `caption` with SmolVLM2-500M's architecture at full size, random weights (captions are noise: speed only),
@@ -54,7 +55,9 @@ def _datasets(work: Path, max_episodes: int):
 
 
 def bench_rename(work: Path, max_episodes: int) -> list[dict]:
+    from smolmem.curate.cameras import CameraRoles, apply_renames, camera_names, plan_renames
     from smolmem.curate.operations import Target, rename_cameras
+    from smolmem.curate.store import copy_tree, open_meta
 
     rows = []
     for root, n in _datasets(work, max_episodes):
@@ -62,6 +65,13 @@ def bench_rename(work: Path, max_episodes: int) -> list[dict]:
         t = time.perf_counter()
         rename_cameras(f"bench/d{n}", root, Target(out_root=out), style="numbered")
         rename_s = time.perf_counter() - t
+        shutil.rmtree(out)
+        # the same without the check that the result loads (LeRobot reads every frame-table row there)
+        t = time.perf_counter()
+        plan = plan_renames(camera_names(open_meta(f"bench/d{n}", root).features), CameraRoles.load(), style="numbered")
+        copy_tree(root, out)
+        apply_renames(out, plan)
+        metadata_s = time.perf_counter() - t
         shutil.rmtree(out)
         t = time.perf_counter()
         shutil.copytree(root, work / "copy")
@@ -71,10 +81,11 @@ def bench_rename(work: Path, max_episodes: int) -> list[dict]:
 
         meta = LeRobotDatasetMetadata(f"bench/d{n}", root=root)
         rows.append({"episodes": n, "frames": int(meta.total_frames), "video_mb": round(_size_mb(root / "videos"), 1),
-                     "rename_s": round(rename_s, 2), "copy_s": round(copy_s, 2),
+                     "rename_s": round(rename_s, 2), "rename_without_load_check_s": round(metadata_s, 2),
+                     "copy_s": round(copy_s, 2),
                      "rename_over_copy": round(rename_s / max(copy_s, 1e-6), 2)})
         print(f"  rename {n:>5} episodes {rows[-1]['frames']:>7} frames {rows[-1]['video_mb']:>7} MB video: "
-              f"{rename_s:6.2f} s (copy {copy_s:.2f} s)", flush=True)
+              f"{rename_s:6.2f} s ({metadata_s:.2f} s without the load check; copy {copy_s:.2f} s)", flush=True)
     return rows
 
 
@@ -143,10 +154,11 @@ def main() -> None:
     args.output.write_text(json.dumps(result, indent=2))
     cpu = result["machine"]["cpu"]
     print(f"\n{cpu.get('model')} ({cpu.get('isa')}), {result['machine']['threads']} threads")
-    print(f"{'episodes':>9} {'frames':>8} {'video MB':>9} {'rename s':>9} {'copy s':>7} {'rename/copy':>12}")
+    print(f"{'episodes':>9} {'frames':>8} {'video MB':>9} {'rename s':>9} {'no check s':>11} {'copy s':>7} "
+          f"{'rename/copy':>12}")
     for r in result["rename"]:
-        print(f"{r['episodes']:>9} {r['frames']:>8} {r['video_mb']:>9} {r['rename_s']:>9} {r['copy_s']:>7} "
-              f"{r['rename_over_copy']:>12}")
+        print(f"{r['episodes']:>9} {r['frames']:>8} {r['video_mb']:>9} {r['rename_s']:>9} "
+              f"{r['rename_without_load_check_s']:>11} {r['copy_s']:>7} {r['rename_over_copy']:>12}")
     v = result["validate"]
     print(f"validate: {v['decode_fps']} video frames/s decoded ({v['ratio']}x LeRobotDataset[i] at "
           f"{v['lerobot_getitem_fps']} frames/s)")

@@ -1,4 +1,4 @@
-"""`smolmem curate inspect | validate | repair | cameras | units | caption | merge | push`: LeRobot dataset curation.
+"""`smolmem curate inspect | validate | repair | cameras | units | caption | merge | resample | push`: LeRobot dataset curation.
 
 Every subcommand names its dataset as `smolmem sim record` does (--repo-id, --root); one that writes takes
 --out-root DIR (a new dataset) or --in-place (atomic, with a backup until it succeeds), and --dry-run.
@@ -87,7 +87,17 @@ def add_parser(sub) -> None:
     c.add_argument("--robot-type", default=None, help="robot_type of the result (default the first dataset's)")
     c.add_argument("--roles", type=Path, default=None, help="camera role table (default datasets/camera_roles.toml)")
     c.add_argument("--dry-run", action="store_true", help="print the plan, write nothing")
+    c.add_argument("--resample", action="store_true",
+                   help="resample faster recordings to the slowest fps (whole ratios: keeps every k-th frame)")
     c.set_defaults(func=cmd_merge)
+
+    c = s.add_parser("resample", help="lower the frame rate by a whole ratio (keeps every k-th frame)",
+                     description="Writes a new dataset at --fps, keeping every k-th recorded frame with its state, "
+                                 "action and images; videos are encoded anew.")
+    _source(c)
+    _target(c)
+    c.add_argument("--fps", type=int, required=True, help="the new frame rate (the old one divided by a whole number)")
+    c.set_defaults(func=cmd_resample)
 
     c = s.add_parser("push", help="upload to the Hub with a dataset card (robot, cameras, tasks, curation steps)")
     _source(c)
@@ -262,12 +272,24 @@ def cmd_merge(args) -> int:
         repo, rest = item.split("=", 1)
         root, _, cal = rest.partition("@")
         sources.append(Source(repo, Path(root), Path(cal) if cal else None))
-    plans = merge(sources, args.repo_id, args.out_root, args.units, args.robot_type, args.roles, args.dry_run)
+    plans = merge(sources, args.repo_id, args.out_root, args.units, args.robot_type, args.roles, args.dry_run,
+                  args.resample)
     for p in plans:
         renames = ", ".join(f"{r.old}->{r.new}" for r in p["renames"] if r.old != r.new) or "cameras as they are"
         print(f"  {p['source'].repo_id}: {p['meta'].total_episodes} episodes, {p['meta'].robot_type}, {renames}, "
-              f"units {p['units']} ({p['unit_action']})")
+              f"units {p['units']} ({p['unit_action']})"
+              + (f", {p['meta'].fps} -> {p['resample_to']} fps" if p["resample_to"] else ""))
     print("(dry run: nothing written)" if args.dry_run else f"merged -> {args.out_root}")
+    return 0
+
+
+def cmd_resample(args) -> int:
+    from smolmem.curate.operations import resample
+
+    bar, progress = _bar("resampling", "ep")
+    kept = resample(args.repo_id, args.root, _target_of(args), args.fps, progress)
+    bar.close()
+    print(f"{kept} frames at {args.fps} fps {_where(args)}")
     return 0
 
 

@@ -3,8 +3,9 @@
 LeRobot aggregates only datasets with identical features, fps and robot type. Here each source is first
 normalised in a hard-linked working copy: cameras renamed to their roles, `robot_type` set to the target
 (SO-100 and SO-101 have the same joints and units), joint units declared or converted with the arm's
-calibration. What cannot be reconciled is refused with the reason before anything is written: another
-fps (resampling is not implemented), other joints, cameras of other sizes, unknown joint units.
+calibration, and, when asked, a faster recording resampled to the slowest fps by a whole ratio. What
+cannot be reconciled is refused with the reason before anything is written: another fps (unless
+resampling is asked and the ratio is whole), other joints, cameras of other sizes, unknown joint units.
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ def _signature(features: dict, key: str) -> tuple:
 
 
 def plan_merge(sources: list[Source], roles: CameraRoles, units: str = DEGREES,
-               robot_type: str | None = None) -> list[dict]:
+               robot_type: str | None = None, resample: bool = False) -> list[dict]:
     """For each source: its camera renames and unit action; raises naming every reason the sources cannot merge."""
     if len(sources) < 2:
         raise SmolMemError("merge needs at least two datasets (--dataset REPO_ID=ROOT, repeated)")
@@ -55,9 +56,13 @@ def plan_merge(sources: list[Source], roles: CameraRoles, units: str = DEGREES,
     problems, plans = [], []
     for s, m in zip(sources, metas, strict=True):
         name = s.repo_id
-        if m.fps != first.fps:
-            problems.append(f"{name} is {m.fps} fps, {first.repo_id} {first.fps} fps (resampling is not implemented: "
-                            "record at one fps, or merge only datasets of one fps)")
+        target_fps = min(x.fps for x in metas)
+        needs_resample = m.fps != target_fps
+        if needs_resample and not resample:
+            problems.append(f"{name} is {m.fps} fps, another source {target_fps} fps: pass --resample to keep every "
+                            f"{m.fps / target_fps:g}th frame of the faster one (whole ratios only)")
+        elif needs_resample and m.fps % target_fps:
+            problems.append(f"{name} is {m.fps} fps and cannot be resampled to {target_fps} fps: only whole ratios")
         if arm_family(m.robot_type) != arm_family(target_robot):
             problems.append(f"{name} is a {m.robot_type}, the merge a {target_robot}: only SO-100 with SO-101 mix")
         for key in ("observation.state", "action"):
@@ -79,7 +84,8 @@ def plan_merge(sources: list[Source], roles: CameraRoles, units: str = DEGREES,
                 problems.append(f"{name} holds {finding.convention}, the merge {units}: give its arm's calibration "
                                 f"(--dataset {name}={m.root}@CALIBRATION.json)")
             action = "convert"
-        plans.append({"source": s, "meta": m, "renames": renames, "units": finding.convention, "unit_action": action})
+        plans.append({"source": s, "meta": m, "renames": renames, "units": finding.convention, "unit_action": action,
+                      "resample_to": target_fps if needs_resample else None})
     names = {p["source"].repo_id: sorted(r.new for r in p["renames"]) for p in plans}
     if len({tuple(v) for v in names.values()}) > 1:
         problems.append("the datasets have different cameras after renaming (" + "; ".join(
@@ -98,10 +104,9 @@ def plan_merge(sources: list[Source], roles: CameraRoles, units: str = DEGREES,
     return plans
 
 
-def normalise_copy(plan: dict, dst: Path, units: str, robot_type: str) -> None:
+def normalise_copy(plan: dict, dst: Path, units: str, robot_type: str, source_root: Path | None = None) -> None:
     """A hard-linked copy of one source with its cameras, robot type and units made the merge's."""
-    m = plan["meta"]
-    copy_tree(Path(m.root), dst)
+    copy_tree(Path(source_root or plan["meta"].root), dst)
     apply_renames(dst, plan["renames"])
     if plan["unit_action"] == "convert":
         convert_dataset_units(dst, load_calibration(plan["source"].calibration), units)
@@ -124,7 +129,14 @@ def merge_into(plans: list[dict], work: Path, repo_id: str, units: str, robot_ty
         datasets = []
         for i, plan in enumerate(plans):
             dst = staging / f"{i:03d}"
-            normalise_copy(plan, dst, units, robot_type)
+            source_root = None
+            if plan["resample_to"]:
+                from smolmem.curate.resample import resample_into
+
+                source_root = staging / f"{i:03d}.resampled"
+                resample_into(LeRobotDataset(plan["source"].repo_id, root=plan["meta"].root), source_root,
+                              plan["source"].repo_id, plan["resample_to"])
+            normalise_copy(plan, dst, units, robot_type, source_root)
             if plan["unit_action"] == "convert":
                 recompute_stats(LeRobotDataset(plan["source"].repo_id, root=dst))
             datasets.append(LeRobotDataset(plan["source"].repo_id, root=dst))

@@ -143,8 +143,9 @@ def caption(repo_id: str, root: Path | None, target: Target, captioner: cap.Capt
 
 
 def merge(sources: list[Source], repo_id: str, out_root: Path, units_to: str = "degrees",
-          robot_type: str | None = None, roles: Path | None = None, dry_run: bool = False) -> list[dict]:
-    plans = plan_merge(sources, CameraRoles.load(roles), units_to, robot_type)
+          robot_type: str | None = None, roles: Path | None = None, dry_run: bool = False,
+          resample: bool = False) -> list[dict]:
+    plans = plan_merge(sources, CameraRoles.load(roles), units_to, robot_type, resample)
     robot = robot_type or plans[0]["meta"].robot_type
     if dry_run:
         return plans
@@ -153,8 +154,27 @@ def merge(sources: list[Source], repo_id: str, out_root: Path, units_to: str = "
         detail = "; ".join(f"{p['source'].repo_id} ({p['meta'].total_episodes} episodes"
                            + (f", cameras {', '.join(f'{r.old}->{r.new}' for r in p['renames'] if r.old != r.new)}"
                               if any(r.old != r.new for r in p["renames"]) else "")
-                           + (f", {p['units']}->{units_to}" if p["unit_action"] == "convert" else "") + ")"
+                           + (f", {p['units']}->{units_to}" if p["unit_action"] == "convert" else "")
+                           + (f", {p['meta'].fps}->{p['resample_to']} fps" if p["resample_to"] else "") + ")"
                            for p in plans)
         declare_units(work, units_to)
         record_step(work, "merge", detail)
     return plans
+
+
+def resample(repo_id: str, root: Path | None, target: Target, fps: int, progress: Progress | None = None) -> int:
+    """Keep every k-th frame so the dataset runs at `fps` (a whole ratio of its own); returns the frames kept."""
+    from smolmem.curate.resample import ratio, resample_into
+
+    meta = open_meta(repo_id, root)
+    k = ratio(int(meta.fps), fps)
+    if k == 1:
+        return int(meta.total_frames)
+    if target.dry_run:
+        return sum((int(r["length"]) + k - 1) // k for r in meta.episodes.select_columns(["length"]))
+    dataset = open_dataset(repo_id, meta.root)
+    with edit(meta.root, repo_id, target.out_root, target.in_place, copy_source=False) as work:
+        kept = resample_into(dataset, work, repo_id, fps, progress)
+        record_step(work, "resample", f"{meta.fps} -> {fps} fps (every {k}th frame; videos encoded anew)",
+                    history_from=meta.root)
+    return kept
