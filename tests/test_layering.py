@@ -38,7 +38,9 @@ JOBS_AND_UP = {"demo", "cli", "lerobot_plugins"}
 
 
 def test_curation_stands_on_lerobot_alone():
-    assert offenders("curate", (CAPABILITIES | JOBS_AND_UP) - {"curate"}) == {}
+    # `curate align` reads an arm's twin alignment (servo/alignment.py, numpy only)
+    assert offenders("curate", (CAPABILITIES | JOBS_AND_UP) - {"curate"},
+                     allowed={"curate/operations.py": {"servo"}}) == {}
 
 
 def test_servos_know_nothing_of_policies_or_datasets():

@@ -91,6 +91,12 @@ def add_parser(sub) -> None:
                    help="resample faster recordings to the slowest fps (whole ratios: keeps every k-th frame)")
     c.set_defaults(func=cmd_merge)
 
+    c = s.add_parser("align", help="put a real arm's dataset in the twin's frame (its `smolmem hw align` file)")
+    _source(c)
+    _target(c)
+    c.add_argument("--alignment", type=Path, required=True, help="the arm's <id>.twin_alignment.json")
+    c.set_defaults(func=cmd_align)
+
     c = s.add_parser("resample", help="lower the frame rate by a whole ratio (keeps every k-th frame)",
                      description="Writes a new dataset at --fps, keeping every k-th recorded frame with its state, "
                                  "action and images; videos are encoded anew.")
@@ -280,6 +286,14 @@ def cmd_merge(args) -> int:
               f"units {p['units']} ({p['unit_action']})"
               + (f", {p['meta'].fps} -> {p['resample_to']} fps" if p["resample_to"] else ""))
     print("(dry run: nothing written)" if args.dry_run else f"merged -> {args.out_root}")
+    return 0
+
+
+def cmd_align(args) -> int:
+    from smolmem.curate.operations import align_to_twin
+
+    offsets = align_to_twin(args.repo_id, args.root, _target_of(args), args.alignment)
+    print("offsets: " + ", ".join(f"{m} {o:+.1f}" for m, o in offsets.items()) + f" {_where(args)}")
     return 0
 
 

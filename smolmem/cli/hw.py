@@ -43,6 +43,16 @@ def add_parser(sub) -> None:
                    help="the STS3215 variant: 7.4 (the SO-101 kit's, on a 5 V supply; default) or 12")
     d.add_argument("--json", action="store_true", help="print the reports as JSON")
     d.set_defaults(func=cmd_doctor)
+    a = s.add_parser("align", help="record how this arm's readings differ from the twin's (offsets, gripper scale)",
+                     description="Asks you to hold the arm in the twin's zero pose (LeRobot's calibration pose: "
+                                 "upper arm straight up, forearm and gripper pointing forward, wrist level), then "
+                                 "to close and open the gripper, and writes <id>.twin_alignment.json beside the "
+                                 "arm's LeRobot calibration. --robot.twin_alignment=true on smolmem_so101_follower "
+                                 "and `smolmem curate align` use it.")
+    a.add_argument("--port", required=True, help="the arm's serial port")
+    a.add_argument("--id", required=True, help="the arm's LeRobot id (its calibration file's name)")
+    a.add_argument("--calibration-dir", type=Path, default=None, help="default: LeRobot's calibration folder")
+    a.set_defaults(func=cmd_align)
     f = s.add_parser("find", help="find the serial ports where SO-arm servos answer (no unplugging needed)")
     f.add_argument("--ports", default=None, help="comma-separated ports to try (default: every USB serial port)")
     f.set_defaults(func=cmd_find)
@@ -137,4 +147,34 @@ def cmd_find(args) -> int:
     for port, ids in arms.items():
         kind = "an SO arm (IDs 1-6)" if ids == list(range(1, 7)) else f"servos {ids}"
         print(f"{port}: {kind}")
+    return 0
+
+
+def cmd_align(args) -> int:
+    from lerobot.robots.so_follower import SO101Follower, SO101FollowerConfig
+
+    from smolmem.servo.alignment import TwinAlignment, alignment_path
+
+    robot = SO101Follower(SO101FollowerConfig(port=args.port, id=args.id, calibration_dir=args.calibration_dir))
+    if not robot.calibration_fpath.is_file():
+        raise SmolMemError(f"no LeRobot calibration for arm '{args.id}' ({robot.calibration_fpath}): run "
+                           f"lerobot-calibrate --robot.type=so101_follower --robot.port={args.port} --robot.id={args.id}")
+    robot.bus.connect()
+    try:
+        robot.bus.disable_torque()  # the arm is moved by hand
+        input("Hold the arm in the twin's zero pose: upper arm straight up, forearm and gripper pointing forward, "
+              "wrist level. Press ENTER.")
+        zero = robot.bus.sync_read("Present_Position")
+        input("Close the gripper fully. Press ENTER.")
+        closed = robot.bus.sync_read("Present_Position")["gripper"]
+        input("Open the gripper fully. Press ENTER.")
+        opened = robot.bus.sync_read("Present_Position")["gripper"]
+    finally:
+        robot.bus.disconnect(disable_torque=True)
+    alignment = TwinAlignment.from_readings({m: v for m, v in zero.items() if m != "gripper"}, closed, opened)
+    path = alignment.save(alignment_path(robot.calibration_fpath))
+    for motor, off in alignment.offsets.items():
+        print(f"  {motor:<14} {off:+6.1f} deg")
+    print(f"  gripper        {closed:.1f} (closed) .. {opened:.1f} (open) -> twin 0..100")
+    print(f"alignment: {path}")
     return 0

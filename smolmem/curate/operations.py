@@ -178,3 +178,23 @@ def resample(repo_id: str, root: Path | None, target: Target, fps: int, progress
         record_step(work, "resample", f"{meta.fps} -> {fps} fps (every {k}th frame; videos encoded anew)",
                     history_from=meta.root)
     return kept
+
+
+def align_to_twin(repo_id: str, root: Path | None, target: Target, alignment: Path) -> dict[str, float]:
+    """A real arm's dataset in the twin's frame, through that arm's `smolmem hw align` file."""
+    from smolmem.curate.units import map_joint_columns
+    from smolmem.servo.alignment import TwinAlignment
+
+    align = TwinAlignment.load(alignment)
+    meta = open_meta(repo_id, root)
+    if target.dry_run:
+        return align.offsets
+    from lerobot.datasets.dataset_tools import recompute_stats
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    with edit(meta.root, repo_id, target.out_root, target.in_place) as work:
+        map_joint_columns(work, align.to_twin_array)
+        recompute_stats(LeRobotDataset(repo_id, root=work))
+        record_step(work, "align", f"to the twin's frame with {Path(alignment).name} (offsets "
+                    + ", ".join(f"{m} {o:+.1f}" for m, o in align.offsets.items()) + ")")
+    return align.offsets

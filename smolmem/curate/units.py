@@ -205,8 +205,8 @@ def declare_units(root: Path, convention: str) -> None:
     file.write_text(json.dumps(info, indent=4))
 
 
-def convert_dataset_units(root: Path, calibration: dict[str, dict], to: str) -> None:
-    """Rewrite observation.state and action of the dataset at `root` (a working copy) in `to`, and declare it."""
+def map_joint_columns(root: Path, fn) -> None:
+    """Rewrite observation.state and action of the dataset at `root` (a working copy) as `fn(values, names)`."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -218,9 +218,13 @@ def convert_dataset_units(root: Path, calibration: dict[str, dict], to: str) -> 
                 continue
             names = list(info["features"][key].get("names") or [])
             values = np.asarray(table.column(key).to_pylist(), dtype=np.float64)
-            converted = convert_values(values, names, calibration, to).astype(np.float32)
-            field_type = table.schema.field(key).type
-            column = pa.array(list(converted), type=field_type)
+            converted = np.asarray(fn(values, names), dtype=np.float32)
+            column = pa.array(list(converted), type=table.schema.field(key).type)
             table = table.set_column(table.column_names.index(key), key, column)
         pq.write_table(table, file)
+
+
+def convert_dataset_units(root: Path, calibration: dict[str, dict], to: str) -> None:
+    """Rewrite observation.state and action of the dataset at `root` (a working copy) in `to`, and declare it."""
+    map_joint_columns(root, lambda values, names: convert_values(values, names, calibration, to))
     declare_units(root, to)

@@ -38,6 +38,9 @@ class SmolMemSOFollowerConfig(SOFollowerRobotConfig):
     motor_voltage: float = 7.4  # the STS3215 variant: 7.4 (the SO-101 kit's, on its 5 V supply) or 12
     health_every_s: float = 1.0
     return_to_rest: bool = True  # on disconnect, back to the pose at connect before torque goes off
+    # Observations and actions in the twin's frame, through this arm's `smolmem hw align` file (beside its
+    # calibration): a twin-trained policy drives it, and what it records is evaluated in the twin.
+    twin_alignment: bool = False
 
 
 class SmolMemSOFollower(SOFollower):
@@ -57,8 +60,13 @@ class SmolMemSOFollower(SOFollower):
         self._goal: dict[str, float] = {}
         self._last_health = 0.0
         self._warned: set[tuple[str, str]] = set()
+        self.alignment = None
 
     def connect(self, calibrate: bool = True) -> None:
+        if self.config.twin_alignment:
+            from smolmem.servo.alignment import TwinAlignment, alignment_path
+
+            self.alignment = TwinAlignment.load(alignment_path(self.calibration_fpath))
         try:
             super().connect(calibrate)
         except (ConnectionError, RuntimeError) as err:
@@ -72,6 +80,14 @@ class SmolMemSOFollower(SOFollower):
         self._goal = dict(self._rest)
         self.stall.reset()
         self.check_health(force=True)
+
+    def configure(self) -> None:
+        """LeRobot's configuration, and the goals set to where the joints are: enabling torque never jumps to a
+        goal left over from an earlier session."""
+        with self.bus.torque_disabled():
+            present = self.bus.sync_read("Present_Position", normalize=False)
+            self.bus.sync_write("Goal_Position", present, normalize=False)
+            super().configure()  # switches torque on at its end: the goals are already where the joints are
 
     def envelope(self) -> dict[str, tuple[float, float]]:
         """Each joint's calibrated range in the follower's units."""
@@ -138,7 +154,20 @@ class SmolMemSOFollower(SOFollower):
                 self._warned.add((motor, why.split()[0]))
                 logger.warning("'%s': %s", motor, why)
 
+    def get_observation(self) -> dict:
+        obs = super().get_observation()
+        if self.alignment is None:
+            return obs
+        motors = {k: v for k, v in obs.items() if k.endswith(".pos")}
+        return {**obs, **self.alignment.to_twin(motors)}
+
     def send_action(self, action: dict) -> dict:
+        if self.alignment is not None:
+            sent = self._send_action(self.alignment.to_real({k: v for k, v in action.items() if k.endswith(".pos")}))
+            return self.alignment.to_twin(sent)
+        return self._send_action(action)
+
+    def _send_action(self, action: dict) -> dict:
         if self.stall.latched:
             raise SmolMemError(f"'{self.stall.latched}' stalled earlier and torque is off: free the joint, then "
                                "reconnect the robot")

@@ -15,6 +15,7 @@ import contextlib
 import logging
 import os
 import select
+import sys
 import threading
 import time
 import tty
@@ -184,7 +185,8 @@ class EmulatedServo:
                 continue
             self.table[a] = b
         goal = ct.FIELDS["Goal_Position"]
-        if address <= goal.address < address + len(data) and coupling is not None:
+        writes_goal = address <= goal.address < address + len(data)
+        if writes_goal and coupling is not None:
             coupling.goal(self.servo_id, self.get("Goal_Position"))
         if self.get("Torque_Enable") == 0:
             self._stall_since = None
@@ -235,6 +237,9 @@ class ServoBus:
         self._parser = pr.PacketParser()
         self._stop_r, self._stop_w = os.pipe()
         self._lock = threading.Lock()
+        # A host in the same process (tests, the twin coupling) busy-polls the port; a short switch interval
+        # lets this thread answer within the SDK's ~34 ms reply time-out even then.
+        sys.setswitchinterval(min(sys.getswitchinterval(), 0.0005))
         self._thread = threading.Thread(target=self._serve, name=f"servo-bus {self.port}", daemon=True)
         self._thread.start()
 
@@ -280,7 +285,11 @@ class ServoBus:
                     self._send(reply)
 
     def _send(self, data: bytes) -> None:
-        time.sleep(len(data) * 10 / self.baudrate)  # the bytes' time on the wire
+        # the bytes' time on the wire (well under a millisecond): waited without giving up the GIL, which a
+        # host polling the port in the same process may not hand back for milliseconds
+        until = time.perf_counter() + len(data) * 10 / self.baudrate
+        while time.perf_counter() < until:
+            pass
         with contextlib.suppress(OSError):
             os.write(self.master, data)
 
