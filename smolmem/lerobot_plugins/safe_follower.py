@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 from lerobot.robots.config import RobotConfig
 from lerobot.robots.so_follower import SOFollower, SOFollowerRobotConfig
+from lerobot.utils.decorators import check_if_not_connected
 
 from smolmem.errors import SmolMemError
 from smolmem.servo.control_table import FIELDS, RESOLUTION
@@ -67,12 +68,16 @@ class SmolMemSOFollower(SOFollower):
             from smolmem.servo.alignment import TwinAlignment, alignment_path
 
             self.alignment = TwinAlignment.load(alignment_path(self.calibration_fpath))
-        try:
-            super().connect(calibrate)
-        except (ConnectionError, RuntimeError) as err:
-            why = self._diagnose(err)
-            self._close_quietly()
-            raise SmolMemError(why) from err
+        for attempt in (1, 2):  # one retry: a reply lost once is not a broken arm
+            try:
+                super().connect(calibrate)
+                break
+            except (ConnectionError, RuntimeError) as err:
+                why = None if attempt == 1 and self._all_answer() else self._diagnose(err)
+                self._close_quietly()
+                if why is not None:
+                    raise SmolMemError(why) from err
+                logger.info("%s: a servo missed a reply while connecting; trying once more", self)
         self._limiter = CommandLimiter(self.limits, self.envelope())
         for motor in self.bus.motors:
             self.bus.write("Torque_Limit", motor, int(self.limits.of("torque_limit", motor)))
@@ -122,12 +127,22 @@ class SmolMemSOFollower(SOFollower):
             logger.debug("diagnosis failed", exc_info=True)
         return f"{self} on {self.config.port}: {err}"
 
+    def _all_answer(self) -> bool:
+        """Every servo answers a ping now, without error bits."""
+        try:
+            return all(self.bus.packet_handler.ping(self.bus.port_handler, m.id)[1:] == (0, 0)
+                       for m in self.bus.motors.values())
+        except Exception:
+            return False
+
     def _close_quietly(self) -> None:
         try:
             if self.bus.is_connected:
                 self.bus.disconnect(disable_torque=True)
         except Exception:
-            logger.debug("closing the bus after a failed connect failed too", exc_info=True)
+            logger.debug("switching torque off after a failed connect failed too", exc_info=True)
+        if self.bus.port_handler.is_open:
+            self.bus.port_handler.closePort()
 
     def torque_off(self) -> None:
         """Best effort, whatever state the bus is in."""
@@ -145,8 +160,12 @@ class SmolMemSOFollower(SOFollower):
         temps = self.bus.sync_read("Present_Temperature", normalize=False)
         for motor in self.bus.motors:
             v, t = volts[motor] / 10.0, float(temps[motor])
-            self.health[motor] = {"voltage": v, "temperature": t}
             verdict, why = self.health_thresholds.judge(v, t)
+            if verdict == "stop":  # read that servo once more: one garbled reply must not stop a class
+                v = self.bus.read("Present_Voltage", motor, normalize=False) / 10.0
+                t = float(self.bus.read("Present_Temperature", motor, normalize=False))
+                verdict, why = self.health_thresholds.judge(v, t)
+            self.health[motor] = {"voltage": v, "temperature": t}
             if verdict == "stop":
                 self.torque_off()
                 raise SmolMemError(f"'{motor}' (ID {self.bus.motors[motor].id}): {why}; torque is off on every joint")
@@ -154,6 +173,7 @@ class SmolMemSOFollower(SOFollower):
                 self._warned.add((motor, why.split()[0]))
                 logger.warning("'%s': %s", motor, why)
 
+    @check_if_not_connected
     def get_observation(self) -> dict:
         obs = super().get_observation()
         if self.alignment is None:
@@ -161,6 +181,7 @@ class SmolMemSOFollower(SOFollower):
         motors = {k: v for k, v in obs.items() if k.endswith(".pos")}
         return {**obs, **self.alignment.to_twin(motors)}
 
+    @check_if_not_connected
     def send_action(self, action: dict) -> dict:
         if self.alignment is not None:
             sent = self._send_action(self.alignment.to_real({k: v for k, v in action.items() if k.endswith(".pos")}))
@@ -177,13 +198,13 @@ class SmolMemSOFollower(SOFollower):
             present = self.bus.sync_read("Present_Position", num_retry=self.config.num_read_retries)
             current = self.bus.sync_read("Present_Current", normalize=False)
             error = {m: self._goal.get(m, present[m]) - present[m] for m in present}
-            stalled = self.stall.update(current, error, now)
+            stalled = self.stall.update(current, error, now, present)
             if stalled:
                 self.torque_off()
                 raise SmolMemError(f"'{stalled}' (ID {self.bus.motors[stalled].id}) stalled: over "
                                    f"{self.limits.of('stall_current_ma', stalled):.0f} mA while {error[stalled]:.1f} "
-                                   f"from its goal for {self.limits.stall_seconds} s (blocked, gripping too hard or a "
-                                   "stripped gear); torque is off on every joint")
+                                   f"from its goal and not moving for {self.limits.stall_seconds} s (blocked, gripping "
+                                   "too hard or a stripped gear); torque is off on every joint")
             self.check_health()
             goal, notes = self._limiter.limit(goal, present, now)
             if notes:

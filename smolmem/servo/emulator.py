@@ -15,11 +15,9 @@ import contextlib
 import logging
 import os
 import select
-import sys
 import threading
 import time
 import tty
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from smolmem.servo import control_table as ct
@@ -222,76 +220,65 @@ def so_arm_servos(present: dict[str, int] | None = None, calibration: dict[str, 
     return servos
 
 
-class ServoBus:
-    """Serves `servos` on a new pseudo-terminal until `close()`; `port` is the device path to open."""
+class BusServer:
+    """Answers instruction packets for a set of servos (runs in the bus's own process)."""
 
-    def __init__(self, servos: dict[int, EmulatedServo], coupling: Coupling | None = None,
-                 on_packet: Callable[[pr.Packet], None] | None = None):
+    def __init__(self, servos: dict[int, EmulatedServo], coupling: Coupling | None = None):
         self.servos = servos
         self.coupling = coupling
-        self.on_packet = on_packet
         self.packets = 0
-        self.master, self.slave = os.openpty()
-        tty.setraw(self.slave)
-        self.port = os.ttyname(self.slave)
-        self._parser = pr.PacketParser()
-        self._stop_r, self._stop_w = os.pipe()
-        self._lock = threading.Lock()
-        # A host in the same process (tests, the twin coupling) busy-polls the port; a short switch interval
-        # lets this thread answer within the SDK's ~34 ms reply time-out even then.
-        sys.setswitchinterval(min(sys.getswitchinterval(), 0.0005))
-        self._thread = threading.Thread(target=self._serve, name=f"servo-bus {self.port}", daemon=True)
-        self._thread.start()
-
-    def __enter__(self) -> ServoBus:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
     @property
     def baudrate(self) -> int:
         first = next(iter(self.servos.values()), None)
         return ct.BAUD_RATES.get(first.get("Baud_Rate") if first else 0, 1_000_000)
 
-    def servo(self, motor: str | int) -> EmulatedServo:
-        sid = motor if isinstance(motor, int) else SO_ARM_MOTORS.index(motor) + 1
-        return self.servos[sid]
+    def command(self, msg: tuple):
+        """A request from the parent: ("servo", id, method, args) or ("coupling", method, args)."""
+        if msg[0] == "servo":
+            _, sid, method, args = msg
+            servo = self.servos[sid]
+            if method == "get":  # readings are brought up to now first, as a READ would
+                servo.advance(self.coupling)
+            return getattr(servo, method)(*args)
+        if msg[0] == "coupling":
+            _, method, args = msg
+            return getattr(self.coupling, method)(*args)
+        if msg[0] == "packets":
+            return self.packets
+        raise ValueError(f"unknown request {msg[0]!r}")
 
-    def close(self) -> None:
-        if self._thread.is_alive():
-            os.write(self._stop_w, b"x")
-            self._thread.join(timeout=2)
-        for fd in (self.master, self.slave, self._stop_r, self._stop_w):
-            with contextlib.suppress(OSError):
-                os.close(fd)
-
-    def _serve(self) -> None:
+    def serve(self, master: int, conn) -> None:
+        parser = pr.PacketParser()
         while True:
-            ready, _, _ = select.select([self.master, self._stop_r], [], [])
-            if self._stop_r in ready:
-                return
-            try:
-                data = os.read(self.master, 4096)
-            except OSError:
-                return
-            for p in self._parser.feed(data):
-                self.packets += 1
-                if self.on_packet:
-                    self.on_packet(p)
-                with self._lock:
+            ready, _, _ = select.select([master, conn], [], [])
+            if conn in ready:
+                try:
+                    msg = conn.recv()
+                except (EOFError, OSError):
+                    return
+                if msg == ("stop",):
+                    conn.send((True, None))
+                    return
+                try:
+                    conn.send((True, self.command(msg)))
+                except Exception as err:  # the parent re-raises it
+                    conn.send((False, err))
+            if master in ready:
+                try:
+                    data = os.read(master, 4096)
+                except OSError:
+                    return
+                for p in parser.feed(data):
+                    self.packets += 1
                     reply = self.handle(p)
-                if reply:
-                    self._send(reply)
+                    if reply:
+                        self._send(master, reply)
 
-    def _send(self, data: bytes) -> None:
-        # the bytes' time on the wire (well under a millisecond): waited without giving up the GIL, which a
-        # host polling the port in the same process may not hand back for milliseconds
-        until = time.perf_counter() + len(data) * 10 / self.baudrate
-        while time.perf_counter() < until:
-            pass
+    def _send(self, master: int, data: bytes) -> None:
+        time.sleep(len(data) * 10 / self.baudrate)  # the bytes' time on the wire
         with contextlib.suppress(OSError):
-            os.write(self.master, data)
+            os.write(master, data)
 
     def _status(self, s: EmulatedServo, params: bytes = b"") -> bytes:
         if s.has("silent"):
@@ -346,3 +333,101 @@ class ServoBus:
                     self.servos[sid].write(address, body[k + 1:k + 1 + length], self.coupling)
             return b""
         return b""
+
+
+class ServoProxy:
+    """One servo of a running bus, seen from the process that started it."""
+
+    def __init__(self, bus: ServoBus, servo_id: int):
+        self.bus, self.servo_id = bus, servo_id
+
+    def _call(self, method: str, *args):
+        return self.bus.request("servo", self.servo_id, method, args)
+
+    def get(self, name: str) -> int:
+        return self._call("get", name)
+
+    def set(self, name: str, value: int) -> None:
+        self._call("set", name, value)
+
+    def add_fault(self, fault: Fault) -> None:
+        self._call("add_fault", fault)
+
+    def clear_faults(self) -> None:
+        self._call("clear_faults")
+
+    def move_to(self, reported: int) -> None:
+        self._call("move_to", reported)
+
+    def has(self, kind: str) -> bool:
+        return self._call("has", kind)
+
+
+class ServoBus:
+    """Serves `servos` on a new pseudo-terminal, from a child process, until `close()`; `port` is the device path.
+
+    The bus runs in its own process so that a host polling the port (the Feetech SDK busy-waits for replies)
+    in the caller's process never delays an answer past the SDK's ~34 ms time-out. `servo(...)` gives a
+    proxy to read, set, fault or move a servo; `coupling_call(...)` reaches the coupling in the child."""
+
+    def __init__(self, servos: dict[int, EmulatedServo], coupling: Coupling | None = None):
+        import multiprocessing
+
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)
+        self.port = os.ttyname(self.slave)
+        self.ids = sorted(servos)
+        ctx = multiprocessing.get_context("fork")
+        self._conn, child = ctx.Pipe()
+        self._lock = threading.Lock()
+        self._proc = ctx.Process(target=_run_server, args=(servos, coupling, self.master, child), daemon=True,
+                                 name=f"servo-bus {self.port}")
+        self._proc.start()
+        child.close()
+
+    def __enter__(self) -> ServoBus:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def request(self, *msg):
+        with self._lock:
+            self._conn.send(msg)
+            ok, value = self._conn.recv()
+        if not ok:
+            raise value
+        return value
+
+    def servo(self, motor: str | int) -> ServoProxy:
+        sid = motor if isinstance(motor, int) else SO_ARM_MOTORS.index(motor) + 1
+        if sid not in self.ids:
+            raise KeyError(f"no servo {motor!r} on this bus (IDs {self.ids})")
+        return ServoProxy(self, sid)
+
+    def coupling_call(self, method: str, *args):
+        return self.request("coupling", method, args)
+
+    @property
+    def packets(self) -> int:
+        return self.request("packets")
+
+    def close(self) -> None:
+        if self._proc.is_alive():
+            with contextlib.suppress(OSError, EOFError, BrokenPipeError):
+                self.request("stop")
+            self._proc.join(timeout=2)
+            if self._proc.is_alive():
+                self._proc.terminate()
+                self._proc.join(timeout=2)
+        self._conn.close()
+        for fd in (self.master, self.slave):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+
+def _run_server(servos: dict[int, EmulatedServo], coupling: Coupling | None, master: int, conn) -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when the bus stops
+    BusServer(servos, coupling).serve(master, conn)

@@ -31,7 +31,8 @@ class SafetyLimits:
     torque_limit: int | dict[str, int] = 700  # Torque_Limit (0..1000) written to every joint at connect
     stall_current_ma: float | dict[str, float] = 1200.0
     stall_error: float = 5.0  # a joint this far from its goal ...
-    stall_seconds: float = 0.5  # ... for this long while over the current threshold is stalled
+    stall_seconds: float = 0.5  # ... for this long while over the current threshold ...
+    stall_motion: float = 1.0  # ... and moving less than this meanwhile is stalled (a moving joint is not)
 
     def of(self, name: str, joint: str):
         value = getattr(self, name)
@@ -71,18 +72,22 @@ class CommandLimiter:
 @dataclass
 class StallDetector:
     limits: SafetyLimits
-    since: dict[str, float] = field(default_factory=dict)
+    since: dict[str, tuple[float, float]] = field(default_factory=dict)  # joint -> (time, position) it began
     latched: str | None = None
 
-    def update(self, current_units: dict[str, int], error: dict[str, float], now: float) -> str | None:
+    def update(self, current_units: dict[str, int], error: dict[str, float], now: float,
+               position: dict[str, float] | None = None) -> str | None:
         """The joint that has stalled (latched until `reset()`), or None."""
         if self.latched:
             return self.latched
         for joint, units in current_units.items():
             ma = abs(units) * CURRENT_MA_PER_UNIT
+            pos = (position or {}).get(joint, 0.0)
             if ma > self.limits.of("stall_current_ma", joint) and abs(error.get(joint, 0.0)) > self.limits.stall_error:
-                self.since.setdefault(joint, now)
-                if now - self.since[joint] >= self.limits.stall_seconds:
+                t0, p0 = self.since.setdefault(joint, (now, pos))
+                if abs(pos - p0) > self.limits.stall_motion:  # still moving toward its goal: start again
+                    self.since[joint] = (now, pos)
+                elif now - t0 >= self.limits.stall_seconds:
                     self.latched = joint
                     return joint
             else:

@@ -5,7 +5,8 @@ simulated arm.
 Steps are converted as LeRobot converts them: a body joint's degrees are `(steps - mid) * 360 / 4095`
 with `mid` the middle of its calibrated range, the gripper's 0..100 is its calibrated range; the twin's
 joint zero is mid-range. The physics advances when the bus is read or written, by the wall time since the
-last advance (at most 0.2 s at once), so an idle emulator costs no CPU.
+last advance (at most 0.05 s at once, so no reply waits on a long catch-up), and an idle emulator costs
+no CPU.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import numpy as np
 from smolmem.servo import control_table as ct
 from smolmem.servo.emulator import SO_ARM_MOTORS, Coupling
 
-MAX_ADVANCE_S = 0.2
+MAX_ADVANCE_S = 0.05  # physics run while a reply waits: bounded, so a reply is never late
 
 
 def twin_calibration(robot: str = "so101") -> dict[str, dict]:
@@ -83,6 +84,11 @@ class TwinCoupling(Coupling):
             if n > 0:
                 self.data.ctrl[:] = self.arm.from_lerobot(self._goal_deg)
                 self.mujoco.mj_step(self.model, self.data, nstep=n)
+
+    def joints(self) -> list[float]:
+        """The twin's joint positions in LeRobot units (degrees, gripper 0-100), brought up to now."""
+        self.advance()
+        return [float(v) for v in self.arm.to_lerobot(self.data.qpos[self.qpos])]
 
     def goal(self, servo_id: int, steps: int) -> None:
         self.advance()

@@ -26,8 +26,10 @@ def test_a_twin_recording_has_no_problems(cue_dataset):
 
 @pytest.mark.slow
 def test_a_real_so101_follower_recording_at_640x480(recording):
-    """Cameras `front` and `top` at 640x480 in AV1, degrees, robot so101_follower, as LeRobot 0.6.1 records."""
+    """Cameras `front` and `top` at 640x480 in AV1, degrees, and robot_type `so_follower`: what LeRobot 0.6.1's
+    lerobot-record writes for `--robot.type=so101_follower` (the dataset takes the robot class's name)."""
     repo, root = recording(Recording(cameras={"front": (480, 640), "top": (480, 640)}, units="degrees",
+                                     robot_type="so_follower",
                                      episodes=[Episode(frames=30), Episode(frames=30, task="")]))
     proc = subprocess.run([str(BIN / "smolmem"), "curate", "inspect", "--repo-id", repo, "--root", str(root), "--json"],
                           capture_output=True, text=True, timeout=300)
@@ -35,7 +37,7 @@ def test_a_real_so101_follower_recording_at_640x480(recording):
     report = json.loads(proc.stdout)
     assert [(c["key"], c["width"], c["height"], c["codec"]) for c in report["cameras"]] == [
         ("observation.images.front", 640, 480, "av1"), ("observation.images.top", 640, 480, "av1")]
-    assert report["joint_units"]["convention"] == "degrees" and report["robot_type"] == "so101_follower"
+    assert report["joint_units"]["convention"] == "degrees" and report["robot_type"] == "so_follower"
     assert report["tasks"] == {"pick up the cube": 1, "": 1}
     assert any("placeholder" in p for p in report["problems"])
     proc = subprocess.run([str(BIN / "smolmem"), "curate", "validate", "--repo-id", repo, "--root", str(root)],

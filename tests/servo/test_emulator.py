@@ -6,6 +6,7 @@ import json
 import time
 
 import pytest
+from servo_helpers import connect_retrying
 
 from smolmem.servo import protocol as pr
 from smolmem.servo.emulator import Fault, ServoBus, so_arm_servos
@@ -82,7 +83,7 @@ def test_lerobot_bus_reads_and_writes_degrees(bus):
     motors = {m: Motor(c["id"], "sts3215", MotorNormMode.DEGREES if m != "gripper" else MotorNormMode.RANGE_0_100)
               for m, c in CALIBRATION.items()}
     fb = FeetechMotorsBus(bus.port, motors, calibration={m: MotorCalibration(**c) for m, c in CALIBRATION.items()})
-    fb.connect()
+    connect_retrying(fb)
     try:
         assert fb.is_calibrated
         fb.enable_torque()
@@ -92,7 +93,7 @@ def test_lerobot_bus_reads_and_writes_degrees(bus):
         assert pos["elbow_flex"] == pytest.approx(30.0, abs=0.2) and pos["gripper"] == pytest.approx(80.0, abs=0.2)
     finally:
         fb.disconnect()
-    assert all(s.get("Torque_Enable") == 0 for s in bus.servos.values())
+    assert all(bus.servo(i).get("Torque_Enable") == 0 for i in range(1, 7))
 
 
 @pytest.mark.parametrize("fault,message", [
@@ -163,7 +164,7 @@ def test_lerobot_calibrates_against_scripted_joint_motion(tmp_path, monkeypatch)
 
         monkeypatch.setattr(motors_bus, "enter_pressed", scripted_enter)
         robot = SO101Follower(SO101FollowerConfig(port=bus.port, id="scripted", calibration_dir=tmp_path))
-        robot.bus.connect()
+        connect_retrying(robot.bus)
         robot.calibrate()
         saved = json.loads((tmp_path / "scripted.json").read_text())
         for motor, (lo, hi) in sweep.items():
@@ -184,8 +185,8 @@ def test_leader_to_follower_teleoperation_over_two_emulated_buses(tmp_path):
     with ServoBus(so_arm_servos(calibration=CALIBRATION)) as fbus, ServoBus(so_arm_servos(calibration=CALIBRATION)) as lbus:
         follower = SO101Follower(SO101FollowerConfig(port=fbus.port, id="arm", calibration_dir=tmp_path / "f"))
         leader = SO101Leader(SO101LeaderConfig(port=lbus.port, id="arm", calibration_dir=tmp_path / "l"))
-        follower.connect()
-        leader.connect()
+        connect_retrying(follower)
+        connect_retrying(leader)
         try:
             lbus.servo("elbow_flex").move_to(1500)  # a hand moves the leader's elbow
             lbus.servo("gripper").move_to(3000)
@@ -213,7 +214,7 @@ def test_a_follower_on_the_twin_coupled_bus_moves_the_twin(tmp_path):
     rest = coupling.arm.to_lerobot(coupling.data.qpos[coupling.qpos])
     with ServoBus(so_arm_servos(calibration=cal), coupling) as bus:
         robot = SO101Follower(SO101FollowerConfig(port=bus.port, id="twin", calibration_dir=tmp_path))
-        robot.connect()
+        connect_retrying(robot)
         try:
             obs = robot.get_observation()
             assert obs["shoulder_lift.pos"] == pytest.approx(float(rest[1]), abs=0.5)  # the twin's rest pose
@@ -223,7 +224,7 @@ def test_a_follower_on_the_twin_coupled_bus_moves_the_twin(tmp_path):
             for _ in range(20):
                 time.sleep(0.05)
                 robot.get_observation()
-            q = coupling.arm.to_lerobot(coupling.data.qpos[coupling.qpos])
+            q = bus.coupling_call("joints")  # the twin runs in the bus's process
             assert q[0] == pytest.approx(25.0, abs=1.5) and q[1] == pytest.approx(-30.0, abs=3.0)
             obs = robot.get_observation()
             assert obs["shoulder_pan.pos"] == pytest.approx(float(q[0]), abs=0.2)

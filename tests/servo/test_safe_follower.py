@@ -138,3 +138,22 @@ def test_health_verdicts_follow_the_motor_variant(motor, volts, temp, verdict):
     from smolmem.servo.safety import HealthThresholds
 
     assert HealthThresholds(motor_voltage=motor).judge(volts, temp)[0] == verdict
+
+
+def test_commands_before_connect_are_lerobots_not_connected_error(arm):
+    from lerobot.utils.errors import DeviceNotConnectedError
+
+    _, robot = arm()
+    with pytest.raises(DeviceNotConnectedError):
+        robot.send_action({"gripper.pos": 10.0})
+
+
+def test_a_joint_that_lags_while_moving_is_not_a_stall():
+    from smolmem.servo.safety import SafetyLimits, StallDetector
+
+    d = StallDetector(SafetyLimits(stall_seconds=0.2))
+    for i in range(20):  # high current, 8 degrees behind, but moving 2 degrees a step
+        assert d.update({"shoulder_lift": 800}, {"shoulder_lift": 8.0}, i * 0.05, {"shoulder_lift": 2.0 * i}) is None
+    for i in range(20, 30):  # the same, stuck
+        got = d.update({"shoulder_lift": 800}, {"shoulder_lift": 8.0}, i * 0.05, {"shoulder_lift": 40.0})
+    assert got == "shoulder_lift"
