@@ -96,18 +96,23 @@ def forget_open_videos() -> None:
 
 
 def check_loads(root: Path, repo_id: str) -> int:
-    """Load the dataset at `root` as LeRobot would for training and read its first frame; returns the frame count."""
+    """Load the dataset at `root` as LeRobot would for training: every frame-table row, and the first and last
+    frames with their videos; returns the frame count."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     forget_open_videos()
     try:
         ds = LeRobotDataset(repo_id, root=root)
-        if len(ds):
+        for start in range(0, len(ds), 4096):  # every row of the frame tables, as a training loader reads them
+            ds.hf_dataset[start:start + 4096]
+        if len(ds):  # and the videos at both ends
             ds[0]
             ds[len(ds) - 1]
         return len(ds)
     except Exception as err:
-        raise SmolMemError(f"the curated dataset does not load ({type(err).__name__}: {err}); nothing was changed") from err
+        raise SmolMemError(f"the curated dataset does not load ({type(err).__name__}: {err}); nothing was changed. "
+                           "Check the source with `smolmem curate validate` (a NaN, for example, does not survive "
+                           "LeRobot's table rewrite: `smolmem curate repair` first)") from err
 
 
 def destination(src: Path, out_root: Path | None, in_place: bool) -> Path:

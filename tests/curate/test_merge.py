@@ -76,3 +76,58 @@ def test_lerobot_train_accepts_a_merged_dataset(two_arms, calibration_file, tmp_
                           capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert (run / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("operation", ["repair", "resample", "caption"])
+def test_lerobot_train_accepts_what_each_writing_operation_produces(recording, tmp_path, monkeypatch, operation):
+    from recordings import Episode
+
+    from smolmem.curate.operations import Target, caption, repair, resample
+
+    monkeypatch.setenv("SMOLMEM_CACHE", str(tmp_path / "cache"))
+    faulty = operation == "repair"  # the others are given a clean recording
+    repo, root = recording(Recording(cameras={"top": (32, 32)}, units="degrees",
+                                     episodes=[Episode(), Episode(fault="nan" if faulty else None), Episode(task="task")]))
+    out = tmp_path / operation
+    if operation == "repair":
+        repair(repo, root, Target(out_root=out))
+    elif operation == "resample":
+        resample(repo, root, Target(out_root=out), 15)
+    else:
+        class Fixed:
+            name = "fixed"
+
+            def describe(self, frames, prompt):
+                return ["pick up the red cube"] * len(frames)
+
+        caption(repo, root, Target(out_root=out), captioner=Fixed())
+    run = tmp_path / "run"
+    proc = subprocess.run([str(BIN / "lerobot-train"), "--policy.type=smolmem", "--policy.backbone=tiny",
+                           "--policy.chunk_size=10", "--policy.n_action_steps=10", "--policy.use_world_model=false",
+                           "--policy.push_to_hub=false", "--policy.device=cpu", "--policy.image_size=32",
+                           f"--dataset.repo_id={repo}", f"--dataset.root={out}", "--steps=1", "--batch_size=2",
+                           "--num_workers=0", f"--output_dir={run}", "--save_freq=1"],
+                          capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+
+
+def test_an_operation_whose_result_would_not_load_is_refused_and_writes_nothing(recording, tmp_path, monkeypatch):
+    """LeRobot's task rewrite turns a NaN state into a null that no loader reads: caught before it lands."""
+    from recordings import Episode, tree_state
+
+    from smolmem.curate.operations import Target, caption
+
+    monkeypatch.setenv("SMOLMEM_CACHE", str(tmp_path / "cache"))
+    repo, root = recording(Recording(cameras={"top": (32, 32)}, episodes=[Episode(fault="nan"), Episode(task="task")]))
+    before = tree_state(root)
+
+    class Fixed:
+        name = "fixed"
+
+        def describe(self, frames, prompt):
+            return ["pick up the red cube"] * len(frames)
+
+    with pytest.raises(SmolMemError, match="does not load.*curate repair"):
+        caption(repo, root, Target(out_root=tmp_path / "out"), captioner=Fixed())
+    assert not (tmp_path / "out").exists() and tree_state(root) == before
