@@ -11,7 +11,7 @@ from pathlib import Path
 
 from smolmem.curate import captions as cap
 from smolmem.curate.cameras import CameraRename, CameraRoles, apply_renames, camera_names, plan_renames
-from smolmem.curate.inspection import DatasetReport, inspect_dataset
+from smolmem.curate.inspection import DatasetReport, episode_tasks, inspect_dataset
 from smolmem.curate.merge import Source, merge_into, plan_merge
 from smolmem.curate.store import edit, open_dataset, open_meta, record_step
 from smolmem.curate.units import (
@@ -129,6 +129,8 @@ def caption(repo_id: str, root: Path | None, target: Target, captioner: cap.Capt
             all_episodes: bool = False, progress: Progress | None = None) -> list[cap.CaptionChange]:
     """Ask a VLM for the instructions of the episodes that need one and write them."""
     meta = open_meta(repo_id, root)
+    if not all_episodes and not any(cap.needs_caption(t) for t in episode_tasks(meta).values()):
+        return []  # nothing to ask: no model is loaded
     dataset = open_dataset(repo_id, meta.root)
     captioner = captioner or cap.TransformersCaptioner(model)
     changes = cap.caption_episodes(dataset, captioner, camera, frames, batch_size, not all_episodes, progress=progress)
