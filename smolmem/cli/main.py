@@ -7,7 +7,7 @@ import logging
 import os
 import sys
 
-from smolmem.cli import curate, demo, hw, info, perception, results, sim, train
+from smolmem.cli import curate, demo, hw, info, perception, results, serve, sim, train
 from smolmem.cli import eval as eval_cli
 from smolmem.errors import SmolMemError
 
@@ -27,6 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
     perception.add_parser(sub)
     curate.add_parser(sub)
     hw.add_parser(sub)
+    serve.add_parser(sub)
     info.add_parser(sub)
     return parser
 
@@ -52,7 +53,10 @@ def _quiet_libraries() -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra and not getattr(args, "wants_extra", False):
+        parser.parse_args(argv)  # the usual "unrecognized arguments" error
+    args.extra = extra
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(message)s")
     if not args.verbose:
         _quiet_libraries()

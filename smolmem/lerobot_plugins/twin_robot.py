@@ -79,6 +79,7 @@ class SOTwin(Robot):
         self.env: TwinEnv | None = None
         self.episode_index = 0
         self._obs: dict | None = None
+        self.outcomes: list[dict] = []  # one per finished episode: seed, success, steps
         self.cameras = {name: TwinCamera(self, name) for name in config.camera_names}
 
     @property
@@ -141,6 +142,8 @@ class SOTwin(Robot):
         self._obs, _, terminated, truncated, info = self.env.step(goal)
         if terminated or truncated:
             logger.info("twin episode %d ended (success=%s)", self.episode_index, info["is_success"])
+            self.outcomes.append({"seed": self.config.seed + self.episode_index, "success": bool(info["is_success"]),
+                                  "steps": int(self.env.step_count)})
             self.episode_index += 1
             self._new_episode()
         return {f"{m}.pos": float(v) for m, v in zip(MOTOR_NAMES, goal, strict=True)}

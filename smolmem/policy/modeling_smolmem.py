@@ -119,14 +119,26 @@ class SmolMemPolicy(PreTrainedPolicy):
         self._observed: tuple[int, PrefixEncoding, Tensor | None, Tensor | None] | None = None
 
     def export_memory(self) -> dict[str, Tensor]:
-        """The episode's memory state as flat tensors (safetensors-compatible), e.g. one per robot on a server."""
-        return {**self._bank.to_tensors(), "step": torch.tensor([self._step])}
+        """The episode's memory state as flat tensors (safetensors-compatible), e.g. one per robot on a server:
+        the bank, the step counter and the layout perceived at the episode's first frame."""
+        out = {**self._bank.to_tensors(), "step": torch.tensor([self._step])}
+        if self._layout is not None:
+            out["layout"] = self._layout
+        return out
 
     def restore_memory(self, tensors: dict[str, Tensor]) -> None:
         self.reset()
         tensors = dict(tensors)
         self._step = int(tensors.pop("step", torch.tensor([0])).item())
-        self._bank = BankState.from_tensors({k: v.to(self.config.device or "cpu") for k, v in tensors.items()})
+        device = self.config.device or "cpu"
+        layout = tensors.pop("layout", None)
+        self._layout = layout.to(device) if layout is not None else None
+        self._bank = BankState.from_tensors({k: v.to(device) for k, v in tensors.items()})
+
+    @property
+    def memory_entries(self) -> int:
+        """How many entries the episode's bank holds now."""
+        return len(self._bank)
 
     # ---------------------------------------------------------------- inputs
     def _inputs(self, batch: dict[str, Tensor], images_optional: bool = False):

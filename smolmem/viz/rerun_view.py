@@ -62,6 +62,13 @@ class RolloutRecording:
         if gate is not None:
             self.rec.log("memory/gate", rr.Scalars(gate))
 
+    def log_control(self, step: int, queue: int, latency_s: float | None) -> None:
+        """A control loop's action queue length and latest chunk latency (`smolmem run`)."""
+        self.rec.set_time("frame", sequence=step)
+        self.rec.log("control/queue", self._rr.Scalars(queue))
+        if latency_s is not None:
+            self.rec.log("control/chunk_latency_s", self._rr.Scalars(latency_s))
+
     def close(self) -> Path:
         self.rec.flush()
         self.rec.disconnect()
