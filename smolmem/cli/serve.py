@@ -57,6 +57,8 @@ def add_parser(sub) -> None:
     r.add_argument("--episode-time-s", type=float, default=None,
                    help="episode length (required for a real arm; a twin ends its episodes itself)")
     r.add_argument("--no-realtime", action="store_true", help="a twin: run as fast as possible, not at --fps")
+    r.add_argument("--reconnect-s", type=float, default=30.0,
+                   help="how long to keep trying an unreachable server before giving up (default 30)")
     r.add_argument("--image-encoding", choices=("raw", "png", "jpeg"), default="raw",
                    help="how camera frames travel to a server (default raw)")
     r.add_argument("--device", default="cpu", help="in-process: cpu or cuda (default cpu)")
@@ -132,7 +134,7 @@ def cmd_run(args) -> int:
 
             token = read_token(args.token_file) if args.token_file else None
             policy = RemotePolicy(args.server, token=token, robot_type=robot_type, task=task,
-                                  image_encoding=args.image_encoding)
+                                  image_encoding=args.image_encoding, reconnect_s=args.reconnect_s)
         else:
             from smolmem.serve.engine import PolicyEngine
             from smolmem.serve.link import LocalPolicy

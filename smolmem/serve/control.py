@@ -175,15 +175,16 @@ class ControlLoop:
         last_sent: dict[str, np.ndarray] | None = None
         hold: np.ndarray | None = None
         period = 1.0 / cfg.fps
-        t0 = time.perf_counter()
+        started = t0 = time.perf_counter()
         step = 0
         try:
             while True:
                 tick_start = t0 + step * period
                 if cfg.realtime:
                     late = time.perf_counter() - tick_start
-                    if late > period:
+                    if late > period:  # after a stall the schedule restarts: the arm never hurries to catch up
                         result.late_ticks += 1
+                        t0 += late
                     elif late < 0:
                         time.sleep(-late)
                 obs = self.robot.get_observation()
@@ -234,7 +235,7 @@ class ControlLoop:
             if worker is not None:
                 worker.stop()
         result.steps = step
-        result.seconds = time.perf_counter() - t0
+        result.seconds = time.perf_counter() - started
         result.session_resets = getattr(self.policy, "session_resets", 0)
         outcomes = getattr(self.robot, "outcomes", None)
         if start_episode_index is not None and outcomes:

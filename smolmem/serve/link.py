@@ -53,7 +53,9 @@ class RemotePolicy:
     """A session on a `smolmem serve` server."""
 
     def __init__(self, address: str, token: str | None = None, robot_type: str = "", task: str = "",
-                 image_encoding: str = "raw", timeout_s: float = 10.0, reconnect_s: float = 30.0):
+                 image_encoding: str = "raw", timeout_s: float = 10.0, reconnect_s: float = 30.0,
+                 session_id: str = ""):
+        """`session_id`: resume that session (e.g. after this process restarted) if the server still holds it."""
         self.address = address
         self.robot_type = robot_type
         self.task = task
@@ -62,10 +64,11 @@ class RemotePolicy:
         self.reconnect_s = reconnect_s
         self._metadata = (("authorization", f"Bearer {token}"),) if token else ()
         self._channel: grpc.Channel | None = None
-        self.session_id = ""
+        self.session_id = session_id
         self.session_resets = 0
         self._episode_seed = 0
         self._needs_start = False
+        self.resumed = False
         self.spec = self._open(first=True)
 
     # ------------------------------------------------------------------ connection
@@ -107,6 +110,7 @@ class RemotePolicy:
                 time.sleep(wait)
                 wait = min(1.0, wait * 2)
                 self._connect()
+        self.resumed = info.resumed
         if self.session_id and not info.resumed:
             self.session_resets += 1
             self._needs_start = True

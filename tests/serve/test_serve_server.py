@@ -1,0 +1,209 @@
+"""A real server on loopback with real clients: the twin through the socket does what it does in-process,
+sessions survive reconnects and not restarts, and nothing a client sends can hurt another."""
+
+from __future__ import annotations
+
+import random
+import threading
+import time
+
+import grpc
+import numpy as np
+import pytest
+from serve_helpers import frame_of
+
+from smolmem.errors import SmolMemError
+from smolmem.serve import wire_pb2 as wire
+from smolmem.serve.control import ControlLoop, LoopConfig
+from smolmem.serve.link import LocalPolicy, RemotePolicy
+from smolmem.serve.server import SERVICE, PolicyServer
+
+SYNC = LoopConfig(mode="sync", realtime=False, aggregate="latest_only", skip_similar=False)
+
+
+def _episode(make_twin, policy, seed, config=SYNC):
+    twin = make_twin(seed)
+    return ControlLoop(twin, policy, config, task=twin.task_instruction).run_episode(0, seed)
+
+
+def test_the_twin_through_the_server_matches_in_process_inference(engine, server, make_twin):
+    for seed in (11, 12):
+        here = _episode(make_twin, LocalPolicy(engine, "so101_twin"), seed)
+        remote = RemotePolicy(server.address, robot_type="so101_twin")
+        there = _episode(make_twin, remote, seed)
+        remote.close()
+        assert there.steps == here.steps > 100 and there.success == here.success
+        assert there.memory_frames == here.memory_frames > 0
+        np.testing.assert_array_equal(np.array(there.actions), np.array(here.actions))
+
+
+def test_four_robots_at_once_each_get_their_own_episode(engine, server, make_twin):
+    seeds = [21, 22, 23, 24]
+    alone = {s: _episode(make_twin, LocalPolicy(engine, "so101_twin"), s).actions for s in seeds}
+    together, errors = {}, []
+
+    def drive(seed):
+        from smolmem.lerobot_plugins.twin_robot import SO101Twin, SO101TwinConfig
+
+        twin = SO101Twin(SO101TwinConfig(task="CueRecall", image_size=64, seed=seed))
+        twin.connect()  # in its own thread: a twin's renderer belongs to the thread that made it
+        try:
+            policy = RemotePolicy(server.address, robot_type="so101_twin")
+            loop = ControlLoop(twin, policy, SYNC, task=twin.task_instruction)
+            together[seed] = loop.run_episode(0, seed).actions
+            policy.close()
+        except Exception as exc:  # reported below
+            errors.append(exc)
+        finally:
+            twin.disconnect()
+
+    threads = [threading.Thread(target=drive, args=(s,)) for s in seeds]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=300)
+    assert not errors, errors
+    for s in seeds:
+        np.testing.assert_array_equal(np.array(together[s]), np.array(alone[s]))
+
+
+def test_a_memory_session_survives_a_reconnect(engine, server, make_twin):
+    twin = make_twin(31)
+    frames = []
+    for _ in range(11):
+        frames.append(frame_of(twin))
+        twin.send_action(dict(zip(twin.action_features, map(float, frames[-1]["observation.state"] + 1), strict=True)))
+    ref = LocalPolicy(engine)
+    ref.act(frames[0], 0, episode_start=True, seed=31)
+    ref.observe(frames[4], 4)
+    ref.observe(frames[8], 8)
+    expected = ref.act(frames[10], 10)
+
+    first = RemotePolicy(server.address)
+    first.act(frames[0], 0, episode_start=True, seed=31)
+    first.observe(frames[4], 4)
+    first.observe(frames[8], 8)
+    first._channel.close()  # the robot's process dies without closing its session
+    second = RemotePolicy(server.address, session_id=first.session_id)
+    assert second.resumed
+    got = second.act(frames[10], 10)
+    assert got.memory_entries == expected.memory_entries == 4 and not got.extra["session_reset"]
+    np.testing.assert_array_equal(got.actions, expected.actions)
+    second.close()
+
+
+def test_an_idle_session_expires_and_the_client_starts_afresh(engine, make_twin):
+    frame = frame_of(make_twin(0))
+    with PolicyServer(engine, port=0, session_timeout_s=0.3) as srv:
+        client = RemotePolicy(srv.address)
+        client.act(frame, 0, episode_start=True)
+        assert client.session_id in srv.sessions
+        time.sleep(1.0)
+        assert client.session_id not in srv.sessions
+        reply = client.act(frame, 10)
+        assert reply.extra["session_reset"] and client.session_resets == 1 and reply.memory_entries == 1
+
+
+def test_a_token_is_required_when_set_and_off_loopback(engine, make_twin):
+    frame = frame_of(make_twin(0))
+    with pytest.raises(SmolMemError, match="token-file"):
+        PolicyServer(engine, host="0.0.0.0", port=0)
+    with PolicyServer(engine, port=0, token="s3cret-token-0123456789") as srv:
+        for token in (None, "wrong-token-0123456789"):
+            with pytest.raises(SmolMemError, match="UNAUTHENTICATED.*token"):
+                RemotePolicy(srv.address, token=token)
+        ok = RemotePolicy(srv.address, token="s3cret-token-0123456789")
+        assert ok.act(frame, 0, episode_start=True).actions.shape == (10, 6)
+
+
+def test_a_client_that_gives_up_mid_chunk_can_ask_again(engine, server, make_twin):
+    frame = frame_of(make_twin(0))
+    expected = LocalPolicy(engine).act(frame, 0, episode_start=True, seed=9).actions
+    client = RemotePolicy(server.address, reconnect_s=0.5)
+    client.timeout_s = 1e-4  # the reply never reaches the robot
+    with pytest.raises(SmolMemError, match="has not answered step 0"):
+        client.act(frame, 0, episode_start=True, seed=9)
+    client.timeout_s = 10.0
+    again = client.act(frame, 0, episode_start=True, seed=9)
+    np.testing.assert_array_equal(again.actions, expected)
+
+
+def _raw_call(channel, method: str):
+    return channel.unary_unary(f"/{SERVICE}/{method}")  # bytes in, bytes out
+
+
+def test_a_thousand_bad_requests_are_refused_while_another_robot_keeps_its_rate(engine, server, make_twin):
+    seed = 41
+    reference = _episode(make_twin, LocalPolicy(engine, "so101_twin"), seed).actions
+    good: dict = {}
+
+    def drive():
+        from smolmem.lerobot_plugins.twin_robot import SO101Twin, SO101TwinConfig
+
+        twin = SO101Twin(SO101TwinConfig(task="CueRecall", image_size=64, seed=seed))
+        twin.connect()
+        policy = RemotePolicy(server.address, robot_type="so101_twin")
+        good["result"] = ControlLoop(twin, policy, SYNC, task=twin.task_instruction).run_episode(0, seed)
+        policy.close()
+        twin.disconnect()
+
+    robot = threading.Thread(target=drive)
+    robot.start()
+    frame = frame_of(make_twin(0))
+    victim = RemotePolicy(server.address)
+    valid = victim.message(frame, 0, True, 0, "").SerializeToString()
+    rng = random.Random(0)
+    channel = grpc.insecure_channel(server.address, options=[("grpc.max_send_message_length", 8 << 20)])
+    act, opened = _raw_call(channel, "Act"), _raw_call(channel, "Open")
+    wrong_shape = victim.message({**frame, "observation.state": np.zeros(7, np.float32)}, 0, True, 0, "")
+    cases = ([lambda: rng.randbytes(rng.randint(1, 2000))] * 400
+             + [lambda: valid[: rng.randint(1, len(valid) - 1)]] * 300
+             + [lambda: rng.randbytes(2 << 20)] * 20
+             + [lambda: wrong_shape.SerializeToString()] * 180
+             + [lambda: wire.Observation(session_id="nope", step=1).SerializeToString()] * 100)
+    codes = {}
+    for make in cases:
+        try:
+            act(make(), timeout=10)
+            codes["OK"] = codes.get("OK", 0) + 1
+        except grpc.RpcError as exc:
+            codes[exc.code().name] = codes.get(exc.code().name, 0) + 1
+            assert exc.details(), "a refusal must say why"
+    try:
+        opened(b"\xff\xff\xff", timeout=5)
+    except grpc.RpcError as exc:
+        assert exc.code() == grpc.StatusCode.INVALID_ARGUMENT and "OpenRequest" in exc.details()
+    robot.join(timeout=300)
+    assert sum(codes.values()) == 1000
+    assert set(codes) <= {"INVALID_ARGUMENT", "NOT_FOUND", "RESOURCE_EXHAUSTED"}, codes
+    assert codes.get("RESOURCE_EXHAUSTED") == 20 and codes["INVALID_ARGUMENT"] >= 480
+    # the robot beside them got every chunk, each the same as without them
+    np.testing.assert_array_equal(np.array(good["result"].actions), np.array(reference))
+    assert victim.act(frame, 0, episode_start=True).actions.shape == (10, 6)  # and the server still serves
+
+
+def test_after_a_server_restart_the_robot_holds_still_then_goes_on_with_fresh_memory(engine, make_twin):
+    first = PolicyServer(engine, port=0).start()
+    port = first.port
+    twin = make_twin(51)
+    policy = RemotePolicy(first.address, robot_type="so101_twin", reconnect_s=30)
+    loop = ControlLoop(twin, policy, LoopConfig(mode="async", realtime=True, fps=30), task=twin.task_instruction)
+    servers = {}
+
+    def restart():
+        time.sleep(1.5)
+        first.stop(grace=0)
+        time.sleep(1.0)  # the server is gone for a second
+        servers["second"] = PolicyServer(engine, port=port).start()
+
+    restarter = threading.Thread(target=restart)
+    restarter.start()
+    result = loop.run_episode(0, 51)  # in this thread: the twin renders where it was made
+    restarter.join()
+    servers["second"].stop()
+    assert result.steps == 160 and result.session_resets == 1
+    actions = np.array(result.actions)
+    still = np.all(actions[1:] == actions[:-1], axis=1)
+    longest = max(len(run) for run in "".join("1" if s else "0" for s in still).split("0"))
+    assert longest >= 15, "the arm should hold its last goal while the server is away"
+    assert result.empty_ticks >= 15
