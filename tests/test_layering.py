@@ -33,7 +33,7 @@ def offenders(package: str, forbidden: set[str], allowed: dict[str, set[str]] | 
     return {m: bad for m, deps in imports_of(package).items() if (bad := (deps & forbidden) - allowed.get(m, set()))}
 
 
-CAPABILITIES = {"policy", "sim", "perception", "training", "evaluate", "curate", "servo", "viz"}
+CAPABILITIES = {"policy", "sim", "perception", "training", "evaluate", "curate", "servo", "serve", "viz"}
 JOBS_AND_UP = {"demo", "cli", "lerobot_plugins"}
 
 
@@ -51,6 +51,12 @@ def test_servos_know_nothing_of_policies_or_datasets():
 @pytest.mark.parametrize("package", sorted(CAPABILITIES))
 def test_no_capability_imports_the_cli_or_the_demo(package):
     assert offenders(package, {"cli", "demo"}) == {}
+
+
+def test_serving_needs_no_simulator_trainer_or_evaluator():
+    # the robot side builds LeRobot robots, the twins among them (registered by lerobot_plugins); the Rerun view
+    assert offenders("serve", (CAPABILITIES | JOBS_AND_UP) - {"serve", "policy"},
+                     allowed={"serve/robots.py": {"lerobot_plugins"}}) == {}
 
 
 def test_the_twin_does_not_import_policies_or_training():

@@ -23,8 +23,17 @@ def add_parser(sub) -> None:
     s.add_argument("--token-file", type=Path, default=None,
                    help="robots must send this file's token (written with a random one if missing); required "
                         "for any --host other than loopback")
+    s.add_argument("--threads", type=int, default=None,
+                   help="CPU threads for the policy (default: PyTorch's; on a small machine that also renders a "
+                        "twin or reads cameras, leave it a core)")
     s.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     s.add_argument("--rename-map", default="{}", help="JSON map of robot keys to the policy's keys")
+    s.add_argument("--denoise-steps", type=int, default=None,
+                   help="flow-matching Euler steps per chunk for SmolMem/SmolVLA (default: the checkpoint's, "
+                        "10); fewer is faster")
+    s.add_argument("--n-action-steps", type=int, default=None,
+                   help="actions per chunk sent to robots (default: the checkpoint's n_action_steps; at most its "
+                        "chunk_size)")
     s.add_argument("--session-timeout", type=float, default=60.0,
                    help="seconds an idle robot session is kept for a reconnect (default 60)")
     s.add_argument("--max-sessions", type=int, default=16, help="robots served at once (default 16)")
@@ -61,7 +70,15 @@ def add_parser(sub) -> None:
                    help="how long to keep trying an unreachable server before giving up (default 30)")
     r.add_argument("--image-encoding", choices=("raw", "png", "jpeg"), default="raw",
                    help="how camera frames travel to a server (default raw)")
+    r.add_argument("--threads", type=int, default=None,
+                   help="CPU threads for the policy (default: PyTorch's; on a small machine that also renders a "
+                        "twin or reads cameras, leave it a core)")
     r.add_argument("--device", default="cpu", help="in-process: cpu or cuda (default cpu)")
+    r.add_argument("--denoise-steps", type=int, default=None,
+                   help="flow-matching Euler steps per chunk for SmolMem/SmolVLA (default: the checkpoint's, "
+                        "10); fewer is faster")
+    r.add_argument("--n-action-steps", type=int, default=None,
+                   help="in-process: actions per chunk (default: the checkpoint's n_action_steps)")
     r.add_argument("--rerun", type=Path, default=None, help="write a Rerun recording (.rrd) of the run")
     r.add_argument("--output", type=Path, default=None, help="write run.json (per-episode results) here")
     r.set_defaults(func=cmd_run, wants_extra=True)
@@ -78,6 +95,20 @@ def _rename_map(text: str) -> dict[str, str]:
     return value
 
 
+def _set_threads(threads: int | None) -> None:
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
+
+
+def _overrides(args) -> dict:
+    out = {"n_action_steps": args.n_action_steps} if args.n_action_steps else {}
+    if args.denoise_steps:
+        out["num_steps"] = args.denoise_steps
+    return out
+
+
 def cmd_serve(args) -> int:
     from smolmem.serve.engine import PolicyEngine
     from smolmem.serve.server import PolicyServer, is_loopback, read_token
@@ -86,8 +117,10 @@ def cmd_serve(args) -> int:
         raise SmolMemError(f"--host {args.host} is reachable from other machines: add --token-file FILE (robots pass "
                            "the same file) or serve on 127.0.0.1")
     token = read_token(args.token_file, create=True) if args.token_file else None
+    _set_threads(args.threads)
     print(f"loading {args.policy} ...", flush=True)
-    engine = PolicyEngine(args.policy, device=args.device, rename_map=_rename_map(args.rename_map))
+    engine = PolicyEngine(args.policy, device=args.device, rename_map=_rename_map(args.rename_map),
+                          overrides=_overrides(args))
     server = PolicyServer(engine, host=args.host, port=args.port, token=token, session_timeout_s=args.session_timeout,
                           max_sessions=args.max_sessions).start()
     spec = engine.spec
@@ -140,7 +173,9 @@ def cmd_run(args) -> int:
             from smolmem.serve.link import LocalPolicy
 
             print(f"loading {args.policy} ...", flush=True)
-            policy = LocalPolicy(PolicyEngine(args.policy, device=args.device), robot_type=robot_type, task=task)
+            _set_threads(args.threads)
+            policy = LocalPolicy(PolicyEngine(args.policy, device=args.device, overrides=_overrides(args)),
+                                 robot_type=robot_type, task=task)
         on_tick = None
         if args.rerun is not None:
             view, on_tick = _rerun_view(args.rerun, robot, f"{robot_type} {mode}")

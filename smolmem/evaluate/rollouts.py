@@ -24,6 +24,7 @@ import numpy as np
 
 from smolmem.errors import SmolMemError
 from smolmem.evaluate.stats import success_summary
+from smolmem.policy.checkpoint import has_memory, load_policy_config, memory_gate, perceives_layout
 
 logger = logging.getLogger(__name__)
 
@@ -84,28 +85,6 @@ def resolve_inputs(spec: EvalSpec, policy_cfg) -> EvalSpec:
     return replace(spec, cameras=cams, image_size=size, environment_state=env_state)
 
 
-def load_policy_config(path: str):
-    """The checkpoint's LeRobot config, with a clear error when it is not one."""
-    import lerobot.policies  # noqa: F401  (registers LeRobot's own policy types: act, diffusion, smolvla, ...)
-    from lerobot.configs.policies import PreTrainedConfig
-
-    import smolmem.lerobot_plugins  # noqa: F401  (registers the smolmem policy/env types)
-
-    try:
-        cfg = PreTrainedConfig.from_pretrained(path)
-    except Exception as err:  # a missing folder, an offline Hub, an unknown type
-        raise SmolMemError(f"cannot read a LeRobot policy checkpoint at {path!r} ({type(err).__name__}: "
-                           f"{str(err).splitlines()[0][:200] if str(err) else ''}); pass a pretrained_model folder "
-                           "or a Hub model id") from err
-    cfg.pretrained_path = Path(path) if Path(path).exists() else path
-    return cfg
-
-
-def perceives_layout(policy_cfg) -> bool:
-    """A checkpoint that carries its own layout perception: it reads pixels only, no environment state."""
-    return bool(getattr(policy_cfg, "layout_perception", None))
-
-
 def check_features(policy_cfg, env_cfg, rename_map: dict[str, str]) -> None:
     """Fail before any rollout if the checkpoint expects inputs the task does not provide."""
     provided = {rename_map.get(v, v) for k, v in env_cfg.features_map.items() if k != "action"}
@@ -130,23 +109,6 @@ def check_features(policy_cfg, env_cfg, rename_map: dict[str, str]) -> None:
     if action is not None and tuple(action.shape) != tuple(env_cfg.features["action"].shape):
         raise SmolMemError(f"the checkpoint predicts {tuple(action.shape)} actions, the twin takes "
                            f"{tuple(env_cfg.features['action'].shape)}")
-
-
-def memory_gate(policy) -> float | None:
-    """Mean memory gate of the policy's last memory read (None when the policy has no gated memory)."""
-    model = getattr(policy, "model", None)
-    gates = []
-    for name in ("per_memory", "cog_memory"):
-        stream = getattr(model, name, None)
-        gate = getattr(getattr(stream, "fusion", None), "last_gate", None)
-        if gate is not None:
-            gates.append(float(gate.float().mean()))
-    return float(np.mean(gates)) if gates else None
-
-
-def has_memory(policy) -> bool:
-    model = getattr(policy, "model", None)
-    return any(hasattr(model, name) for name in ("per_memory", "cog_memory"))
 
 
 def draw_gate_frame(top: np.ndarray, wrist: np.ndarray | None, gate: float | None, step: int, label: str,

@@ -203,7 +203,7 @@ class ControlLoop:
                 elif worker is not None and want_chunk and not worker.act_pending:
                     # a similar frame is skipped only while the queue outlasts a request's latency
                     latency = max(result.chunk_latency_s[-5:], default=0.5)
-                    margin = int(np.ceil(latency * cfg.fps)) + 1
+                    margin = int(np.ceil(2 * latency * cfg.fps)) + 2
                     if (remaining > margin and cfg.skip_similar
                             and similar(last_sent, frame, cfg.state_atol, cfg.image_atol)):
                         result.skipped_similar += 1

@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,6 +31,10 @@ ENV_STATE_KEY = "observation.environment_state"
 
 class ObservationError(SmolMemError):
     """A frame that does not fit the policy: missing or extra keys, wrong shapes, non-finite values."""
+
+
+class NoLongerWanted(RuntimeError):
+    """The robot gave up on this request (deadline, disconnect) while it waited for the policy."""
 
 
 @dataclass(frozen=True)
@@ -74,12 +79,17 @@ class PolicyEngine:
                  overrides: dict | None = None):
         from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
-        from smolmem.evaluate.rollouts import load_policy_config, perceives_layout
+        from smolmem.policy.checkpoint import load_policy_config, perceives_layout
 
         cfg = load_policy_config(policy_path)
         for key, value in (overrides or {}).items():
+            if not hasattr(cfg, key):
+                raise SmolMemError(f"a {cfg.type} checkpoint has no setting {key!r} to override")
             setattr(cfg, key, value)
         cfg.device = device
+        steps = getattr(cfg, "n_action_steps", None)
+        if steps is not None and steps > getattr(cfg, "chunk_size", steps):
+            raise SmolMemError(f"n_action_steps {steps} is more than the checkpoint's chunk_size {cfg.chunk_size}")
         if ENV_STATE_KEY in cfg.input_features and not perceives_layout(cfg):
             raise SmolMemError(f"{policy_path} reads the simulator's privileged {ENV_STATE_KEY}, which no robot "
                                "sends: serve a checkpoint trained on cameras and joint state only")
@@ -139,15 +149,15 @@ class PolicyEngine:
 
     # ------------------------------------------------------------------ requests
     def act(self, session: Session, frame: dict[str, np.ndarray], step: int, *, episode_start: bool = False,
-            seed: int = 0, task: str = "") -> Reply:
-        return self._run(session, frame, step, episode_start, seed, task, chunk=True)
+            seed: int = 0, task: str = "", wanted: Callable[[], bool] | None = None) -> Reply:
+        return self._run(session, frame, step, episode_start, seed, task, chunk=True, wanted=wanted)
 
     def observe(self, session: Session, frame: dict[str, np.ndarray], step: int, *, episode_start: bool = False,
-                seed: int = 0, task: str = "") -> Reply:
-        return self._run(session, frame, step, episode_start, seed, task, chunk=False)
+                seed: int = 0, task: str = "", wanted: Callable[[], bool] | None = None) -> Reply:
+        return self._run(session, frame, step, episode_start, seed, task, chunk=False, wanted=wanted)
 
     def _run(self, session: Session, frame, step: int, episode_start: bool, seed: int, task: str,
-             chunk: bool) -> Reply:
+             chunk: bool, wanted: Callable[[], bool] | None = None) -> Reply:
         from lerobot.policies.utils import prepare_observation_for_inference
 
         self.check_frame(frame)
@@ -155,6 +165,8 @@ class PolicyEngine:
         if step < 0:
             raise ObservationError(f"step must be >= 0, got {step}")
         with self._lock:
+            if wanted is not None and not wanted():  # it waited behind other robots' requests; skip the work
+                raise NoLongerWanted(f"step {step}: the robot stopped waiting")
             start = time.perf_counter()
             if episode_start:
                 session.start_episode(seed)
@@ -195,6 +207,6 @@ class PolicyEngine:
         return self.policy.export_memory() if hasattr(self.policy, "export_memory") else None
 
     def _gate(self) -> float | None:
-        from smolmem.evaluate.rollouts import memory_gate
+        from smolmem.policy.checkpoint import memory_gate
 
         return memory_gate(self.policy) if self.spec.memory else None

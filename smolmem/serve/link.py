@@ -53,7 +53,7 @@ class RemotePolicy:
     """A session on a `smolmem serve` server."""
 
     def __init__(self, address: str, token: str | None = None, robot_type: str = "", task: str = "",
-                 image_encoding: str = "raw", timeout_s: float = 10.0, reconnect_s: float = 30.0,
+                 image_encoding: str = "raw", timeout_s: float = 30.0, reconnect_s: float = 30.0,
                  session_id: str = ""):
         """`session_id`: resume that session (e.g. after this process restarted) if the server still holds it."""
         self.address = address
@@ -158,6 +158,9 @@ class RemotePolicy:
                 if time.monotonic() > deadline:
                     raise SmolMemError(f"the policy server at {self.address} has not answered step {step} for "
                                        f"{self.reconnect_s:.0f} s ({exc.code().name}: {exc.details()})") from exc
+                if exc.code() == grpc.StatusCode.DEADLINE_EXCEEDED:
+                    logger.warning("policy server: no reply to step %d in %.0f s; asking again", step, self.timeout_s)
+                    continue  # the server drops what no one waits for, and answers a retry as the first try
                 logger.warning("policy server: %s (%s); reconnecting", exc.code().name, exc.details())
                 self._connect()
                 self.spec = self._open()

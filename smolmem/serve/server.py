@@ -24,7 +24,7 @@ from google.protobuf.message import DecodeError
 from smolmem.errors import SmolMemError
 from smolmem.serve import wire_pb2 as wire
 from smolmem.serve.codec import WireError, decode_image, decode_tensor, encode_tensor
-from smolmem.serve.engine import IMAGE_PREFIX, STATE_KEY, PolicyEngine
+from smolmem.serve.engine import IMAGE_PREFIX, STATE_KEY, NoLongerWanted, PolicyEngine
 from smolmem.serve.sessions import SessionNotFound, SessionStore, TooManySessions
 
 logger = logging.getLogger(__name__)
@@ -103,7 +103,7 @@ class PolicyService:
 
     def act(self, raw: bytes, context) -> bytes:
         obs, session, frame = self._observation(raw)
-        reply = self._engine_call(self.engine.act, session, frame, obs)
+        reply = self._engine_call(self.engine.act, session, frame, obs, context)
         return wire.ActionChunk(step=reply.step, actions=encode_tensor(reply.actions.astype(np.float32)),
                                 compute_s=reply.compute_s, has_gate=reply.memory_gate is not None,
                                 memory_gate=reply.memory_gate or 0.0,
@@ -111,7 +111,7 @@ class PolicyService:
 
     def observe(self, raw: bytes, context) -> bytes:
         obs, session, frame = self._observation(raw)
-        reply = self._engine_call(self.engine.observe, session, frame, obs)
+        reply = self._engine_call(self.engine.observe, session, frame, obs, context)
         return wire.ObserveReply(step=reply.step, compute_s=reply.compute_s,
                                  memory_entries=reply.memory_entries).SerializeToString()
 
@@ -143,11 +143,14 @@ class PolicyService:
         return obs, session, frame
 
     @staticmethod
-    def _engine_call(fn, session, frame, obs):
+    def _engine_call(fn, session, frame, obs, context):
         try:
-            return fn(session, frame, obs.step, episode_start=obs.episode_start, seed=obs.seed, task=obs.task)
+            return fn(session, frame, obs.step, episode_start=obs.episode_start, seed=obs.seed, task=obs.task,
+                      wanted=context.is_active)
         except SmolMemError as exc:
             raise _Refused(grpc.StatusCode.INVALID_ARGUMENT, str(exc)) from exc
+        except NoLongerWanted as exc:
+            raise _Refused(grpc.StatusCode.CANCELLED, str(exc)) from exc
 
 
 def _handler(fn):
