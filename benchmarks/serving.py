@@ -9,12 +9,16 @@ time, on seeds SEED.. (default 300000: a block no setting was tuned on). Rows:
 
 - `inproc-sync`: `smolmem run --policy` (the baseline: the arm waits for every chunk),
 - `served-sync`, `served-async`: this process as the robot, the policy in a `smolmem serve` subprocess,
-- `served-async-x4`: four `smolmem run --server` processes at once against one server.
+- `served-async-x4`: four `smolmem run --server` processes at once against one server,
+- `lerobot-async` (with `--lerobot-smolvla PATH`): the reference, LeRobot 0.6.1's own async policy server
+  and robot client (`lerobot.async_inference`) with a SmolVLA checkpoint, driving the same twin for
+  `--reference-seconds`; it reports no latencies, so its row has the action rate only.
 
-Reported per row: the fraction of control ticks with an empty queue (after the first chunk), chunk latency
-percentiles as the robot sees it, wall seconds per episode and per successful episode, success, and for x4
-the server's throughput in chunks per second. Ratios compare each row with `inproc-sync` of the same
-policy in the same run. The JSON records the CPU and the numeric path.
+Reported per row: the fraction of control ticks with an empty queue (after the first chunk), the action rate
+actually achieved (actions executed per second after the first chunk, 30 at best), chunk latency percentiles
+as the robot sees it, wall seconds per episode and per successful episode, success, and for x4 the server's
+throughput in chunks per second. Ratios compare each row with `inproc-sync` of the same policy in the same
+run, and the action rate with LeRobot's reference. The JSON records the CPU and the numeric path.
 """
 
 from __future__ import annotations
@@ -41,6 +45,11 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def _accepts(port: int) -> bool:
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) == 0
 
 
 def image_size(path: str) -> int:
@@ -70,6 +79,9 @@ def run_episodes(policy, size: int, mode: str, seeds: list[int]) -> list[dict]:
             robot.disconnect()
         summary = result.summary()
         summary["latencies"] = result.chunk_latency_s
+        first = result.chunk_latency_s[0] if result.chunk_latency_s else 0.0
+        # policy actions executed per second after the first chunk (held ticks do not count), as LeRobot's row
+        summary["action_rate"] = round((result.steps - result.empty_ticks) / max(1e-6, result.seconds - first), 2)
         out.append(summary)
         print(f"  {mode:5s} seed {seed}: {summary['steps']} steps {summary['seconds']:.1f} s "
               f"success={summary['success']} empty={summary['empty_tick_fraction']:.3f} "
@@ -87,8 +99,12 @@ def row(name: str, policy: str, episodes: list[dict], wall_s: float | None = Non
          "seconds_per_episode": round(float(np.mean([e["seconds"] for e in episodes])), 3),
          "seconds_per_success": round(float(np.mean([e["seconds"] for e in wins])), 3) if wins else None,
          "chunks": sum(e["chunks"] for e in episodes), "per_episode": episodes}
+    if all("action_rate" in e for e in episodes):
+        r["action_rate"] = round(float(np.mean([e["action_rate"] for e in episodes])), 2)
     if lat.size:
         r.update({f"chunk_latency_p{q}_s": round(float(np.percentile(lat, q)), 4) for q in (50, 90, 99)})
+    else:  # from `smolmem run` processes: their per-episode percentiles
+        r["chunk_latency_p50_s"] = round(float(np.median([e["chunk_latency_p50_s"] for e in episodes])), 4)
     if wall_s is not None:
         r["wall_s"] = round(wall_s, 2)
         r["server_chunks_per_s"] = round(r["chunks"] / wall_s, 2)
@@ -133,12 +149,68 @@ def four_clients(server: Server, size: int, seeds: list[int]) -> tuple[list[dict
     return episodes, wall
 
 
+def lerobot_reference(path: str, size: int, seconds: float) -> dict:
+    """LeRobot's async server (a subprocess) and robot client (here) with SmolVLA on the twin."""
+    import threading
+
+    from lerobot.async_inference.configs import RobotClientConfig
+    from lerobot.async_inference.robot_client import RobotClient
+
+    from smolmem.lerobot_plugins.twin_robot import SO101TwinConfig
+
+    port = free_port()
+    server = subprocess.Popen([sys.executable, "-m", "lerobot.async_inference.policy_server", "--host=127.0.0.1",
+                               f"--port={port}", "--fps=30"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                              text=True, env=ENV)
+    try:
+        deadline = time.monotonic() + 120
+        while not _accepts(port) and time.monotonic() < deadline:
+            time.sleep(0.5)
+        cfg = RobotClientConfig(policy_type="smolvla", pretrained_name_or_path=path,
+                                robot=SO101TwinConfig(task="CueRecall", image_size=size, seed=300_000),
+                                actions_per_chunk=50, task="point at the spot that was marked",
+                                server_address=f"127.0.0.1:{port}", chunk_size_threshold=0.5, fps=30)
+        client = RobotClient(cfg)
+        if not client.start():
+            raise RuntimeError("LeRobot's robot client could not reach its server")
+        receiver = threading.Thread(target=client.receive_actions, daemon=True)
+        receiver.start()
+        times = {}
+
+        def stop_later() -> None:  # the control loop runs in this thread: the twin renders where it was made
+            times["start"] = time.perf_counter()
+            while not client.action_queue_size and time.perf_counter() - times["start"] < 600:
+                time.sleep(0.01)
+            times["first"] = time.perf_counter()
+            time.sleep(seconds)
+            times["performed"] = len(client.action_queue_size)
+            times["end"] = time.perf_counter()
+            client.shutdown_event.set()
+            server.terminate()  # the client can be blocked sending an observation the server has not taken
+
+        timer = threading.Thread(target=stop_later, daemon=True)
+        timer.start()
+        client.control_loop(task=cfg.task)
+        timer.join()
+        client.stop()
+        start, first, performed, elapsed = times["start"], times["first"], times["performed"], times["end"] - times["first"]
+    finally:
+        server.terminate()
+        server.wait(timeout=60)
+    return {"row": "lerobot-async", "policy": "smolvla", "episodes": 0, "successes": 0, "chunks": None,
+            "first_chunk_s": round(first - start, 2), "seconds": round(elapsed, 2), "actions": performed,
+            "action_rate": round(performed / elapsed, 2),
+            "empty_tick_fraction": round(max(0.0, 1 - performed / (elapsed * 30)), 4)}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--policy", action="append", required=True, help="NAME=PATH of a checkpoint (repeatable)")
     p.add_argument("--episodes", type=int, default=4)
     p.add_argument("--seed", type=int, default=300_000)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--lerobot-smolvla", default=None, help="a SmolVLA checkpoint for LeRobot's own async stack")
+    p.add_argument("--reference-seconds", type=float, default=30.0)
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/serving.json"))
     args = p.parse_args()
     import torch
@@ -166,22 +238,30 @@ def main() -> None:
             rows.append(row("served-async-x4", name, episodes, wall))
         finally:
             server.stop()
+    reference = None
+    if args.lerobot_smolvla:
+        print(f"reference: LeRobot's async server with {args.lerobot_smolvla}", flush=True)
+        reference = lerobot_reference(args.lerobot_smolvla, image_size(args.lerobot_smolvla), args.reference_seconds)
+        print(f"  {reference}", flush=True)
     for r in rows:
         base = next(b for b in rows if b["policy"] == r["policy"] and b["row"] == "inproc-sync")
         r["seconds_per_episode_vs_inproc_sync"] = round(r["seconds_per_episode"] / base["seconds_per_episode"], 3)
-    print(f"\n{'policy':8s} {'row':16s} {'ok':>5s} {'empty %':>8s} {'p50 s':>7s} {'p90 s':>7s} {'s/ep':>6s} "
-          f"{'x sync':>6s} {'s/success':>9s} {'chunks/s':>8s}")
-    for r in rows:
+        if reference is not None and r.get("action_rate"):
+            r["action_rate_vs_lerobot_smolvla"] = round(r["action_rate"] / max(1e-6, reference["action_rate"]), 2)
+    nan = float("nan")
+    print(f"\n{'policy':8s} {'row':16s} {'ok':>5s} {'empty %':>8s} {'act/s':>6s} {'x LR':>5s} {'p50 s':>7s} "
+          f"{'p90 s':>7s} {'s/ep':>6s} {'x sync':>6s} {'s/success':>9s} {'chunks/s':>8s}")
+    for r in rows + ([reference] if reference else []):
         print(f"{r['policy']:8s} {r['row']:16s} {r['successes']:>2d}/{r['episodes']:<2d} "
-              f"{100 * r['empty_tick_fraction']:8.2f} {r.get('chunk_latency_p50_s', float('nan')):7.3f} "
-              f"{r.get('chunk_latency_p90_s', float('nan')):7.3f} {r['seconds_per_episode']:6.2f} "
-              f"{r['seconds_per_episode_vs_inproc_sync']:6.2f} "
-              f"{r['seconds_per_success'] if r['seconds_per_success'] is not None else float('nan'):9.2f} "
-              f"{r.get('server_chunks_per_s', float('nan')):8.2f}")
+              f"{100 * r['empty_tick_fraction']:8.2f} {r.get('action_rate', nan):6.1f} "
+              f"{r.get('action_rate_vs_lerobot_smolvla', nan):5.2f} {r.get('chunk_latency_p50_s', nan):7.3f} "
+              f"{r.get('chunk_latency_p90_s', nan):7.3f} {r.get('seconds_per_episode', nan):6.2f} "
+              f"{r.get('seconds_per_episode_vs_inproc_sync', nan):6.2f} "
+              f"{r.get('seconds_per_success') or nan:9.2f} {r.get('server_chunks_per_s', nan):8.2f}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     meta = {**machine_record(), "cpus": os.cpu_count(), "load_avg": os.getloadavg(), "fps": 30, "chunk": 50,
             "seeds": seeds, "policies": dict(s.split("=", 1) for s in args.policy)}
-    args.out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=2) + "\n")
+    args.out.write_text(json.dumps({"meta": meta, "rows": rows, "reference": reference}, indent=2) + "\n")
     print(f"wrote {args.out}")
 
 
