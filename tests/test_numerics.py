@@ -9,6 +9,7 @@ import pytest
 import torch
 from test_policy import frame_batch, make_policy
 
+from smolmem.errors import SmolMemError
 from smolmem.numerics import cpu as numerics
 from smolmem.numerics.cpu import CpuReport, choose_path, detect_cpu, resolve_dtype, warn_slow_bf16
 
@@ -117,3 +118,20 @@ def test_prefix_cache_written_in_bf16_reads_back_on_an_fp32_path(tmp_path):
     # and it trains there: the expert reads it in fp32
     ctx = policy.model.context(back, None, None)
     assert policy.model.sample_actions(ctx, 1, policy.action_dim, torch.device("cpu")).dtype == torch.float32
+
+
+def test_int8_quantises_the_frozen_backbone_only_and_stays_close_to_fp32(monkeypatch):
+    monkeypatch.setattr(numerics, "detect_cpu", lambda: ZEN3)
+    noise = torch.randn(1, 10, 6, generator=torch.Generator().manual_seed(3))
+    fp32 = make_policy().eval()
+    int8 = make_policy(inference_dtype="int8").eval()
+    assert not any(isinstance(m, torch.ao.nn.quantized.dynamic.Linear) for m in int8.modules())
+    ref = fp32.predict_action_chunk(frame_batch(), noise=noise)
+    got = int8.predict_action_chunk(frame_batch(), noise=noise)
+    frozen = [m for part in int8.model.backbone.frozen_modules() for m in part.modules()]
+    assert any(isinstance(m, torch.ao.nn.quantized.dynamic.Linear) for m in frozen)
+    assert not any(isinstance(m, torch.ao.nn.quantized.dynamic.Linear) for m in int8.model.expert.modules())
+    assert not torch.equal(got, ref) and (got - ref).abs().max() < 0.1 * ref.abs().max()
+    with pytest.raises(SmolMemError, match="reload the checkpoint"):
+        int8.train()
+    assert make_policy(inference_dtype="auto").config.inference_dtype == "auto"  # auto never picks int8

@@ -41,7 +41,7 @@ def add_parser(sub) -> None:
     p.add_argument("--n-action-steps", type=int, default=None,
                    help="actions executed from each predicted chunk before the next is predicted (default: the "
                         "checkpoint's n_action_steps; at most its chunk_size)")
-    p.add_argument("--dtype", choices=("auto", "float32", "bfloat16"), default=None,
+    p.add_argument("--dtype", choices=("auto", "float32", "bfloat16", "int8"), default=None,
                    help="SmolMem inference dtype (default: the checkpoint's; nano-cpu checkpoints say auto, which is "
                         "bfloat16 only on a CPU with native bf16: `smolmem info` shows this CPU's path)")
     p.add_argument("--bf16", action="store_true", help="the same as --dtype bfloat16")

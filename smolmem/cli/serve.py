@@ -28,6 +28,9 @@ def add_parser(sub) -> None:
                         "twin or reads cameras, leave it a core)")
     s.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     s.add_argument("--rename-map", default="{}", help="JSON map of robot keys to the policy's keys")
+    s.add_argument("--dtype", choices=("auto", "float32", "bfloat16", "int8"), default=None,
+                   help="SmolMem inference dtype (default: the checkpoint's; int8: the frozen backbone's linear "
+                        "layers in dynamic int8 on the CPU, benchmarks/results/serving.json)")
     s.add_argument("--denoise-steps", type=int, default=None,
                    help="flow-matching Euler steps per chunk for SmolMem/SmolVLA (default: the checkpoint's, "
                         "10); fewer is faster")
@@ -74,6 +77,9 @@ def add_parser(sub) -> None:
                    help="CPU threads for the policy (default: PyTorch's; on a small machine that also renders a "
                         "twin or reads cameras, leave it a core)")
     r.add_argument("--device", default="cpu", help="in-process: cpu or cuda (default cpu)")
+    r.add_argument("--dtype", choices=("auto", "float32", "bfloat16", "int8"), default=None,
+                   help="SmolMem inference dtype (default: the checkpoint's; int8: the frozen backbone's linear "
+                        "layers in dynamic int8 on the CPU, benchmarks/results/serving.json)")
     r.add_argument("--denoise-steps", type=int, default=None,
                    help="flow-matching Euler steps per chunk for SmolMem/SmolVLA (default: the checkpoint's, "
                         "10); fewer is faster")
@@ -106,6 +112,8 @@ def _overrides(args) -> dict:
     out = {"n_action_steps": args.n_action_steps} if args.n_action_steps else {}
     if args.denoise_steps:
         out["num_steps"] = args.denoise_steps
+    if args.dtype:
+        out["inference_dtype"] = args.dtype
     return out
 
 

@@ -3,6 +3,7 @@
 from smolmem.numerics.cpu import (
     BF16,
     FP32,
+    INT8,
     CpuReport,
     NumericPath,
     choose_path,
@@ -12,5 +13,5 @@ from smolmem.numerics.cpu import (
     warn_slow_bf16,
 )
 
-__all__ = ["BF16", "FP32", "CpuReport", "NumericPath", "choose_path", "detect_cpu", "machine_record",
+__all__ = ["BF16", "FP32", "INT8", "CpuReport", "NumericPath", "choose_path", "detect_cpu", "machine_record",
            "resolve_dtype", "warn_slow_bf16"]

@@ -24,7 +24,8 @@ logger = logging.getLogger(__name__)
 BF16 = "bfloat16"
 FP32 = "float32"
 AUTO = "auto"
-DTYPES = (AUTO, FP32, BF16)
+INT8 = "int8"  # dynamic int8 of the frozen backbone's linear layers (inference only; opt-in, never chosen by auto)
+DTYPES = (AUTO, FP32, BF16, INT8)
 # The flags of /proc/cpuinfo that decide the path, and the ones shown for the record.
 X86_BF16 = ("avx512_bf16", "amx_bf16")
 ARM_BF16 = ("bf16",)

@@ -139,7 +139,8 @@ class SmolMemConfig(PreTrainedConfig):
     # CPU inference: torch threads (None leaves torch's default); bf16 weights for backbone and expert.
     cpu_threads: int | None = None
     # "bfloat16" applies set_inference_dtype when the policy is loaded for eval; "auto" does so only on a CPU with
-    # native bf16 (smolmem.numerics) and stays float32 elsewhere, where bf16 is emulated and far slower.
+    # native bf16 (smolmem.numerics) and stays float32 elsewhere, where bf16 is emulated and far slower. "int8"
+    # (CPU, opt-in): the frozen backbone's linear layers in dynamic int8, the rest float32.
     inference_dtype: str = "float32"
 
     checkpoint_format: int = CHECKPOINT_FORMAT
@@ -180,8 +181,8 @@ class SmolMemConfig(PreTrainedConfig):
             raise ValueError("--policy.memory_fusion must be 'gate' or 'add'")
         if self.training_stage not in ("world_model", "policy"):
             raise ValueError("--policy.training_stage must be 'world_model' or 'policy'")
-        if self.inference_dtype not in ("auto", "float32", "bfloat16"):
-            raise ValueError("--policy.inference_dtype must be 'auto', 'float32' or 'bfloat16'")
+        if self.inference_dtype not in ("auto", "float32", "bfloat16", "int8"):
+            raise ValueError("--policy.inference_dtype must be 'auto', 'float32', 'bfloat16' or 'int8'")
         if self.training_stage == "world_model" and not self.use_world_model:
             raise ValueError("training_stage=world_model needs use_world_model=true")
 

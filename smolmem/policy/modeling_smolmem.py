@@ -13,6 +13,7 @@ every frame; a frame only ever sees the bank built from earlier frames. The netw
 from __future__ import annotations
 
 import logging
+import warnings
 from collections import deque
 from contextlib import nullcontext
 from pathlib import Path
@@ -23,7 +24,7 @@ from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_LANGUAGE_ATTENTIO
 from torch import Tensor
 
 from smolmem.errors import SmolMemError
-from smolmem.numerics import BF16, resolve_dtype, warn_slow_bf16
+from smolmem.numerics import BF16, INT8, resolve_dtype, warn_slow_bf16
 from smolmem.perception.model import LayoutPerception
 from smolmem.policy.backbone import TOKENS_PER_FRAME, PrefixEncoding
 from smolmem.policy.configuration_smolmem import CHECKPOINT_FORMAT, SmolMemConfig
@@ -74,6 +75,7 @@ class SmolMemPolicy(PreTrainedPolicy):
         self._feature_cache = FrameCache(config.max_cached_frames)  # frame -> frozen vision features
         self._prefix_cache = FrameCache(config.max_cached_frames)  # frame -> whole prefix (frozen connector)
         self._bf16 = False
+        self._int8 = False
         if config.use_amp and str(config.device or "cpu").startswith("cpu"):
             warn_slow_bf16("--policy.use_amp=true (bf16 autocast)")
         if config.world_model_path and load_world_model:  # a saved stage-2 checkpoint carries its world model
@@ -371,19 +373,25 @@ class SmolMemPolicy(PreTrainedPolicy):
     def _apply_inference_dtype(self) -> None:
         """`--policy.inference_dtype` takes effect at the first inference call in eval mode; `auto` is bf16 only
         on a CPU with native bf16 (on another device it stays float32)."""
-        if self.training or self._bf16:
+        if self.training or self._bf16 or self._int8:
             return
         requested = self.config.inference_dtype
         if requested == "auto" and not self._on_cpu:
             return
-        if resolve_dtype(requested) == BF16:
+        resolved = resolve_dtype(requested)
+        if resolved == BF16:
             self.set_inference_dtype(torch.bfloat16)
+        elif resolved == INT8:
+            self.set_inference_dtype(INT8)
 
     @property
     def _on_cpu(self) -> bool:
         return self.model.expert.action_in.weight.device.type == "cpu"
 
     def train(self, mode: bool = True):
+        if mode and getattr(self, "_int8", False):
+            raise SmolMemError("this policy's backbone was quantised to int8 for inference; reload the checkpoint "
+                               "to train it")
         super().train(mode)
         if mode and getattr(self, "_bf16", False):
             logger.warning("training after bf16 inference: the action expert goes back to float32")
@@ -427,9 +435,24 @@ class SmolMemPolicy(PreTrainedPolicy):
 
     def set_inference_dtype(self, dtype: torch.dtype | str) -> None:
         """CPU fast path: frozen backbone and action expert in bf16; memory and world model under bf16 autocast
-        (their weights and the bank stay fp32).
+        (their weights and the bank stay fp32). `"int8"`: the frozen backbone's linear layers in dynamic int8
+        (weights int8, activations quantised per call), everything else fp32; irreversible, so the policy
+        can no longer train.
 
         For deployment; train in fp32 (or with LeRobot's `--policy.use_amp`)."""
+        if dtype == INT8:
+            if not self._on_cpu:
+                raise SmolMemError("--policy.inference_dtype=int8 runs on the CPU only (dynamic int8 kernels)")
+            quantize = getattr(getattr(torch.ao, "quantization", None), "quantize_dynamic", None)
+            if quantize is None:
+                raise SmolMemError(f"--policy.inference_dtype=int8 needs torch.ao.quantization, which torch "
+                                   f"{torch.__version__} no longer has; use float32")
+            with warnings.catch_warnings():  # its deprecation notice: smolmem pins a torch that still has it
+                warnings.simplefilter("ignore", DeprecationWarning)
+                for module in self.model.backbone.frozen_modules():
+                    quantize(module, {torch.nn.Linear}, dtype=torch.qint8, inplace=True)
+            self._int8 = True
+            return
         dtype = getattr(torch, dtype) if isinstance(dtype, str) else dtype
         if dtype == torch.bfloat16 and self._on_cpu:
             warn_slow_bf16("bf16 inference (--policy.inference_dtype=bfloat16)")
