@@ -112,11 +112,11 @@ def row(name: str, policy: str, episodes: list[dict], wall_s: float | None = Non
 
 
 class Server:
-    def __init__(self, path: str):
+    def __init__(self, path: str, extra: list[str]):
         self.port = free_port()
         self.proc = subprocess.Popen([SMOLMEM, "serve", "--policy", path, "--port", str(self.port),
-                                      "--n-action-steps", "50"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     text=True, env=ENV)
+                                      "--n-action-steps", "50", *extra], stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True, env=ENV)
         for line in self.proc.stdout:
             if "Ctrl-C stops" in line:
                 return
@@ -205,7 +205,8 @@ def lerobot_reference(path: str, size: int, seconds: float) -> dict:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--policy", action="append", required=True, help="NAME=PATH of a checkpoint (repeatable)")
+    p.add_argument("--policy", action="append", required=True,
+                   help="NAME=PATH of a checkpoint, optionally NAME=PATH,dtype=int8,denoise=5 (repeatable)")
     p.add_argument("--episodes", type=int, default=4)
     p.add_argument("--seed", type=int, default=300_000)
     p.add_argument("--threads", type=int, default=2)
@@ -222,13 +223,22 @@ def main() -> None:
     seeds = list(range(args.seed, args.seed + args.episodes))
     rows = []
     for spec in args.policy:
-        name, path = spec.split("=", 1)
+        name, rest = spec.split("=", 1)
+        path, *options = rest.split(",")
+        options = dict(o.split("=", 1) for o in options)
+        overrides, extra = {"n_action_steps": 50}, []
+        if "dtype" in options:
+            overrides["inference_dtype"] = options["dtype"]
+            extra += ["--dtype", options["dtype"]]
+        if "denoise" in options:
+            overrides["num_steps"] = int(options["denoise"])
+            extra += ["--denoise-steps", options["denoise"]]
         size = image_size(path)
-        print(f"{name}: {path} ({size} px)", flush=True)
-        engine = PolicyEngine(path, overrides={"n_action_steps": 50})
+        print(f"{name}: {path} {options} ({size} px)", flush=True)
+        engine = PolicyEngine(path, overrides=overrides)
         rows.append(row("inproc-sync", name, run_episodes(LocalPolicy(engine, "so101_twin"), size, "sync", seeds)))
         del engine
-        server = Server(path)
+        server = Server(path, extra)
         try:
             for mode in ("sync", "async"):
                 client = RemotePolicy(server.address, robot_type="so101_twin")
@@ -260,7 +270,8 @@ def main() -> None:
               f"{r.get('seconds_per_success') or nan:9.2f} {r.get('server_chunks_per_s', nan):8.2f}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     meta = {**machine_record(), "cpus": os.cpu_count(), "load_avg": os.getloadavg(), "fps": 30, "chunk": 50,
-            "seeds": seeds, "policies": dict(s.split("=", 1) for s in args.policy)}
+            "seeds": seeds, "policies": dict(s.split("=", 1) for s in args.policy),
+            "lerobot_smolvla": args.lerobot_smolvla}
     args.out.write_text(json.dumps({"meta": meta, "rows": rows, "reference": reference}, indent=2) + "\n")
     print(f"wrote {args.out}")
 
