@@ -71,3 +71,11 @@ def test_policy_never_imports_the_simulator():
 @pytest.mark.xfail(strict=True, reason="issue 22: sim/env.py still loads the layout perception")
 def test_the_simulator_never_imports_perception():
     assert offenders("sim", {"perception"}) == {}
+
+
+def test_files_are_written_whole_through_one_helper():
+    """No module writes a temporary file and renames it by hand: smolmem.paths.write_atomic / atomic_file
+    (whole folders, swapped in by curate/store.py and the trainers, are another matter)."""
+    hand_made = {str(f.relative_to(ROOT)) for f in ROOT.rglob("*.py")
+                 if f.name != "paths.py" and "tmp.replace(" in f.read_text()}
+    assert hand_made == set()

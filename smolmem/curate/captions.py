@@ -23,7 +23,7 @@ import numpy as np
 
 from smolmem.curate.inspection import episode_tasks, task_problem
 from smolmem.errors import SmolMemError
-from smolmem.paths import cache_dir
+from smolmem.paths import cache_dir, write_atomic
 
 logger = logging.getLogger(__name__)
 
@@ -169,10 +169,7 @@ def caption_episodes(dataset, captioner: Captioner, camera: str | None = None, f
         for ep, answer in zip(batch, answers, strict=True):
             cache[cache_key(ep)] = answer
             changes[ep] = CaptionChange(ep, tasks[ep], normalise_instruction(answer), False)
-        cache_path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = cache_path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(cache, indent=1))
-        tmp.replace(cache_path)
+        write_atomic(cache_path, json.dumps(cache, indent=1))
         if progress:
             progress(min(i + batch_size, len(missing)), len(missing))
     return [changes[ep] for ep in todo]

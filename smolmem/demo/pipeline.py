@@ -27,6 +27,7 @@ from pathlib import Path
 
 from smolmem.demo.plan import PERCEIVED, VARIANTS, DemoPlan
 from smolmem.errors import SmolMemError
+from smolmem.paths import write_atomic
 from smolmem.training.presets import preset_args
 
 logger = logging.getLogger(__name__)
@@ -131,9 +132,7 @@ class Demo:
     def _mark(self, stage: str, info: dict) -> None:
         self.state["plan"] = self._plan_dict()
         self.state.setdefault("stages", {})[stage] = {**info, "finished": time.strftime("%Y-%m-%d %H:%M:%S")}
-        tmp = self.state_path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(self.state, indent=2))
-        tmp.replace(self.state_path)
+        write_atomic(self.state_path, json.dumps(self.state, indent=2))
 
     def done(self, stage: str) -> bool:
         return stage in self.state.get("stages", {})

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from smolmem.evaluate.plots import plot_losses, plot_success
 from smolmem.numerics import choose_path
+from smolmem.paths import write_atomic
 from smolmem.training.lerobot_runs import read_loss_curve
 
 CUE_SPOTS = 3  # CueRecall's default K: chance is 1/K
@@ -93,9 +94,7 @@ def write_report(out: Path, state: dict, plan) -> Path:
               for v in sorted((out / "eval" / variant / task / "videos").glob("*.mp4"))]
     rollout = concat_videos(videos, out / "rollouts.mp4")
     rrds = sorted((out / "eval").glob("*/*/rerun/*.rrd"))
-    tmp = out / "results.json.tmp"
-    tmp.write_text(json.dumps(results, indent=2))
-    tmp.replace(out / "results.json")
+    write_atomic(out / "results.json", json.dumps(results, indent=2))
 
     lines = ["# smolmem demo report", "",
              f"Hardware: {results['hardware']}. Plan: {demonstrations(plan)}, "
@@ -146,8 +145,4 @@ def write_report(out: Path, state: dict, plan) -> Path:
               *[f"- Rerun recording: `{p.relative_to(out)}` (open with `rerun {p.relative_to(out)}`)" for p in rrds],
               "- numbers: `results.json` (this table is generated from it)", "",
               "![success](plots/success.png) ![loss](plots/loss.png)", ""]
-    report = out / "report.md"
-    tmp = out / "report.md.tmp"
-    tmp.write_text("\n".join(lines))
-    tmp.replace(report)
-    return report
+    return write_atomic(out / "report.md", "\n".join(lines))

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from smolmem.paths import atomic_file
+
 
 def _pyplot():
     import matplotlib
@@ -17,12 +19,9 @@ def _pyplot():
 
 
 def _save(fig, path: Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + ".part.png")
-    fig.savefig(tmp, dpi=120, bbox_inches="tight")
-    tmp.replace(path)
-    return path
+    with atomic_file(path) as tmp:
+        fig.savefig(tmp, dpi=120, bbox_inches="tight")
+    return Path(path)
 
 
 def plot_success(rows: list[dict], path: Path, chance: dict[str, float] | None = None) -> Path:

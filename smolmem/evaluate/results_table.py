@@ -11,6 +11,7 @@ from pathlib import Path
 
 from smolmem.evaluate.rollouts import checkpoint_name
 from smolmem.evaluate.stats import success_summary
+from smolmem.paths import write_atomic
 
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
 TASK_ORDER = ("PickPlace", "CueRecall", "Conveyor")
@@ -82,7 +83,4 @@ def update_markdown(path: Path, table: str) -> Path:
     head, rest = text.split(BEGIN, 1)
     _, tail = rest.split(END, 1)
     new = f"{head}{BEGIN}\n{table}\n{END}{tail}"
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(new)
-    tmp.replace(path)
-    return path
+    return write_atomic(path, new)

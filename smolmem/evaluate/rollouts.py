@@ -24,6 +24,7 @@ import numpy as np
 
 from smolmem.errors import SmolMemError
 from smolmem.evaluate.stats import success_summary
+from smolmem.paths import write_atomic
 from smolmem.policy.checkpoint import has_memory, load_policy_config, memory_gate, perceives_layout
 
 logger = logging.getLogger(__name__)
@@ -307,7 +308,5 @@ def evaluate(spec: EvalSpec, progress: Callable[[dict], None] | None = None) -> 
     if spec.output_dir is not None:
         out = Path(spec.output_dir)
         out.mkdir(parents=True, exist_ok=True)
-        tmp = out / "eval_info.json.tmp"
-        tmp.write_text(json.dumps(info, indent=2))
-        tmp.replace(out / "eval_info.json")
+        write_atomic(out / "eval_info.json", json.dumps(info, indent=2))
     return info

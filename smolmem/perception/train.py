@@ -14,6 +14,7 @@ import torch
 from tqdm import tqdm
 
 from smolmem.errors import SmolMemError
+from smolmem.paths import write_atomic
 from smolmem.perception.data import LayoutFrames, dataset_frames, render_layouts
 from smolmem.perception.model import (
     PAD,
@@ -208,9 +209,7 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
         "parameters": sum(p.numel() for p in model.parameters()),
         "model": str(out / "model"),
     }
-    tmp = out / "perception_report.json.tmp"
-    tmp.write_text(json.dumps(report, indent=2))
-    tmp.replace(out / "perception_report.json")
+    write_atomic(out / "perception_report.json", json.dumps(report, indent=2))
     return report
 
 

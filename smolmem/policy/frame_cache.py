@@ -18,6 +18,7 @@ from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 from torch import Tensor
 
+from smolmem.paths import atomic_file
 from smolmem.policy.backbone import PrefixEncoding
 
 
@@ -107,12 +108,9 @@ def save_prefix_items(items: dict[int, tuple], path: Path, metadata: dict[str, s
         tensors["imagined"] = torch.stack([it[5] for it in its])
     if its[0][6] is not None:
         tensors["fine_features"] = torch.stack([it[6] for it in its])
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp),
-              metadata={**metadata, "format": PREFIX_FILE_FORMAT, "layers": str(layers)})
-    tmp.replace(path)
+    with atomic_file(path) as tmp:
+        save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp),
+                  metadata={**metadata, "format": PREFIX_FILE_FORMAT, "layers": str(layers)})
 
 
 def load_prefix_items(path: Path) -> tuple[dict[int, tuple], dict[str, str]]:

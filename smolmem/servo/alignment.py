@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from smolmem.errors import SmolMemError
+from smolmem.paths import write_atomic
 
 SUFFIX = ".twin_alignment.json"
 
@@ -67,12 +68,7 @@ class TwinAlignment:
         return out
 
     def save(self, path: Path) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(asdict(self), indent=2))
-        tmp.replace(path)
-        return path
+        return write_atomic(path, json.dumps(asdict(self), indent=2))
 
     @classmethod
     def load(cls, path: Path) -> TwinAlignment:

@@ -23,6 +23,7 @@ from pathlib import Path
 import gymnasium as gym
 
 from smolmem.errors import SmolMemError
+from smolmem.paths import write_atomic
 from smolmem.sim import env_id
 from smolmem.sim.arms import MOTOR_NAMES, get_arm
 from smolmem.sim.experts import run_expert_episode
@@ -238,10 +239,7 @@ def _write_record_state(root: Path, cfg: RecordConfig, next_seed_offset: int) ->
     state = {"robot": cfg.robot, "task": cfg.task, "seed": cfg.seed, "next_seed_offset": next_seed_offset,
              "domain_randomization": cfg.domain_randomization, "task_kwargs": cfg.task_kwargs or {},
              "cue_cycle": cfg.cue_cycle, "environment_state": cfg.environment_state}
-    path = root / RECORD_STATE
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(state, indent=2))
-    tmp.replace(path)
+    write_atomic(root / RECORD_STATE, json.dumps(state, indent=2))
 
 
 def _read_record_state(root: Path) -> dict:

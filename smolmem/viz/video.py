@@ -7,38 +7,36 @@ from pathlib import Path
 
 import numpy as np
 
+from smolmem.paths import atomic_file
+
 
 def write_mp4(frames: Iterable[np.ndarray], path: Path, fps: int = 30) -> Path:
-    """Encode uint8 HxWx3 frames as H.264 (yuv420p); written to a temporary file, then renamed."""
+    """Encode uint8 HxWx3 frames as H.264 (yuv420p); written whole or not at all."""
     import av
     import av.logging
 
     av.logging.set_level(av.logging.ERROR)  # libx264 prints its statistics otherwise
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".part")
-    count = 0
-    with av.open(str(tmp), mode="w", format="mp4") as container:
-        stream = None
-        for frame in frames:
-            frame = np.ascontiguousarray(frame, dtype=np.uint8)
-            if stream is None:
-                h, w = frame.shape[:2]
-                stream = container.add_stream("libx264" if "libx264" in av.codecs_available else "mpeg4", rate=fps)
-                stream.width, stream.height = w - w % 2, h - h % 2
-                stream.pix_fmt = "yuv420p"
-            img = av.VideoFrame.from_ndarray(frame[: stream.height, : stream.width], format="rgb24")
-            for packet in stream.encode(img):
-                container.mux(packet)
-            count += 1
-        if stream is not None:
-            for packet in stream.encode():
-                container.mux(packet)
-    if count == 0:
-        tmp.unlink(missing_ok=True)
-        raise ValueError("no frames to write")
-    tmp.replace(path)
-    return path
+    with atomic_file(path) as tmp:
+        count = 0
+        with av.open(str(tmp), mode="w", format="mp4") as container:
+            stream = None
+            for frame in frames:
+                frame = np.ascontiguousarray(frame, dtype=np.uint8)
+                if stream is None:
+                    h, w = frame.shape[:2]
+                    stream = container.add_stream("libx264" if "libx264" in av.codecs_available else "mpeg4", rate=fps)
+                    stream.width, stream.height = w - w % 2, h - h % 2
+                    stream.pix_fmt = "yuv420p"
+                img = av.VideoFrame.from_ndarray(frame[: stream.height, : stream.width], format="rgb24")
+                for packet in stream.encode(img):
+                    container.mux(packet)
+                count += 1
+            if stream is not None:
+                for packet in stream.encode():
+                    container.mux(packet)
+        if count == 0:
+            raise ValueError("no frames to write")
+    return Path(path)
 
 
 def episode_camera_frames(dataset, episode: int) -> Iterable[np.ndarray]:

@@ -207,3 +207,27 @@ def test_after_a_server_restart_the_robot_holds_still_then_goes_on_with_fresh_me
     longest = max(len(run) for run in "".join("1" if s else "0" for s in still).split("0"))
     assert longest >= 15, "the arm should hold its last goal while the server is away"
     assert result.empty_ticks >= 15
+
+
+def test_slow_and_silent_connections_do_not_hold_up_a_robot(engine, server, make_twin):
+    """Twenty connections that send half a handshake and then nothing, and one that opens a session and goes
+    quiet: a robot that connects afterwards is served as usual."""
+    import socket
+
+    host, port = server.address.rsplit(":", 1)
+    stalled = []
+    for _ in range(20):
+        s = socket.create_connection((host, int(port)))
+        s.sendall(b"PRI * HTTP/2.0\r\n")  # the start of an HTTP/2 preface, never finished
+        stalled.append(s)
+    quiet = RemotePolicy(server.address)  # holds a session, sends nothing more
+    frame = frame_of(make_twin(0))
+    try:
+        client = RemotePolicy(server.address, timeout_s=20)
+        start = time.perf_counter()
+        assert client.act(frame, 0, episode_start=True).actions.shape == (10, 6)
+        assert time.perf_counter() - start < 10
+        assert quiet.session_id in server.sessions
+    finally:
+        for s in stalled:
+            s.close()
