@@ -23,20 +23,8 @@ def add_parser(sub) -> None:
     s.add_argument("--token-file", type=Path, default=None,
                    help="robots must send this file's token (written with a random one if missing); required "
                         "for any --host other than loopback")
-    s.add_argument("--threads", type=int, default=None,
-                   help="CPU threads for the policy (default: PyTorch's; on a small machine that also renders a "
-                        "twin or reads cameras, leave it a core)")
-    s.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
+    _policy_options(s, "actions per chunk sent to robots")
     s.add_argument("--rename-map", default="{}", help="JSON map of robot keys to the policy's keys")
-    s.add_argument("--dtype", choices=("auto", "float32", "bfloat16", "int8"), default=None,
-                   help="SmolMem inference dtype (default: the checkpoint's; int8: the frozen backbone's linear "
-                        "layers in dynamic int8 on the CPU, benchmarks/results/serving.json)")
-    s.add_argument("--denoise-steps", type=int, default=None,
-                   help="flow-matching Euler steps per chunk for SmolMem/SmolVLA (default: the checkpoint's, "
-                        "10); fewer is faster")
-    s.add_argument("--n-action-steps", type=int, default=None,
-                   help="actions per chunk sent to robots (default: the checkpoint's n_action_steps; at most its "
-                        "chunk_size)")
     s.add_argument("--session-timeout", type=float, default=60.0,
                    help="seconds an idle robot session is kept for a reconnect (default 60)")
     s.add_argument("--max-sessions", type=int, default=16, help="robots served at once (default 16)")
@@ -73,21 +61,26 @@ def add_parser(sub) -> None:
                    help="how long to keep trying an unreachable server before giving up (default 30)")
     r.add_argument("--image-encoding", choices=("raw", "png", "jpeg"), default="raw",
                    help="how camera frames travel to a server (default raw)")
-    r.add_argument("--threads", type=int, default=None,
-                   help="CPU threads for the policy (default: PyTorch's; on a small machine that also renders a "
-                        "twin or reads cameras, leave it a core)")
-    r.add_argument("--device", default="cpu", help="in-process: cpu or cuda (default cpu)")
-    r.add_argument("--dtype", choices=("auto", "float32", "bfloat16", "int8"), default=None,
-                   help="SmolMem inference dtype (default: the checkpoint's; int8: the frozen backbone's linear "
-                        "layers in dynamic int8 on the CPU, benchmarks/results/serving.json)")
-    r.add_argument("--denoise-steps", type=int, default=None,
-                   help="flow-matching Euler steps per chunk for SmolMem/SmolVLA (default: the checkpoint's, "
-                        "10); fewer is faster")
-    r.add_argument("--n-action-steps", type=int, default=None,
-                   help="in-process: actions per chunk (default: the checkpoint's n_action_steps)")
+    _policy_options(r, "in-process: actions per chunk")
     r.add_argument("--rerun", type=Path, default=None, help="write a Rerun recording (.rrd) of the run")
     r.add_argument("--output", type=Path, default=None, help="write run.json (per-episode results) here")
     r.set_defaults(func=cmd_run, wants_extra=True)
+
+
+def _policy_options(p, n_action_steps_help: str) -> None:
+    """How the policy runs, in `serve` and in `run --policy`."""
+    p.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="CPU threads for the policy (default: PyTorch's; on a small machine that also renders a "
+                        "twin or reads cameras, leave it a core)")
+    p.add_argument("--dtype", choices=("auto", "float32", "bfloat16", "int8"), default=None,
+                   help="SmolMem inference dtype (default: the checkpoint's; int8: the frozen backbone's linear "
+                        "layers in dynamic int8 on the CPU, benchmarks/results/int8_inference.json)")
+    p.add_argument("--denoise-steps", type=int, default=None,
+                   help="flow-matching Euler steps per chunk for SmolMem/SmolVLA (default: the checkpoint's, "
+                        "10); fewer is faster")
+    p.add_argument("--n-action-steps", type=int, default=None,
+                   help=f"{n_action_steps_help} (default: the checkpoint's n_action_steps; at most its chunk_size)")
 
 
 def _rename_map(text: str) -> dict[str, str]:

@@ -12,7 +12,6 @@ import hmac
 import ipaddress
 import logging
 import secrets
-import socket
 import threading
 from concurrent import futures
 from pathlib import Path
@@ -247,7 +246,3 @@ class PolicyServer:
     def __exit__(self, *exc) -> None:
         self.stop()
 
-
-def port_is_free(port: int, host: str = "127.0.0.1") -> bool:
-    with socket.socket() as s:
-        return s.connect_ex((host, port)) != 0

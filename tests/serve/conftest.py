@@ -2,28 +2,18 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
-
-BIN = Path(sys.executable).parent
+from serve_helpers import lerobot_train
 
 
 @pytest.fixture(scope="session")
 def served_checkpoint(cue_dataset, tmp_path_factory) -> Path:
     """A SmolMem (tiny backbone, memory on, memory-only frames every 4 steps) trained for 2 steps."""
-    out = tmp_path_factory.mktemp("served") / "run"
-    proc = subprocess.run([str(BIN / "lerobot-train"), "--policy.type=smolmem", "--policy.backbone=tiny",
-                           "--policy.chunk_size=10", "--policy.n_action_steps=10", "--policy.memory_group_size=2",
-                           "--policy.observe_every=4", "--policy.use_world_model=false",
-                           "--policy.push_to_hub=false", "--policy.device=cpu",
-                           f"--dataset.repo_id={cue_dataset.repo_id}", f"--dataset.root={cue_dataset.root}",
-                           "--steps=2", "--batch_size=2", "--num_workers=0", f"--output_dir={out}", "--save_freq=2"],
-                          capture_output=True, text=True, timeout=600, cwd=out.parent)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return out / "checkpoints" / "last" / "pretrained_model"
+    return lerobot_train(cue_dataset, tmp_path_factory.mktemp("served") / "run", "--policy.type=smolmem",
+                         "--policy.backbone=tiny", "--policy.chunk_size=10", "--policy.n_action_steps=10",
+                         "--policy.memory_group_size=2", "--policy.observe_every=4", "--policy.use_world_model=false")
 
 
 @pytest.fixture(scope="session")

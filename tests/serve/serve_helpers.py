@@ -72,3 +72,18 @@ class ScriptedPolicy:
 
     def close(self) -> None:
         pass
+
+
+def lerobot_train(dataset, out, *policy_args: str):
+    """`lerobot-train` for two steps on `dataset` into `out`; returns the last checkpoint's pretrained_model."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    proc = subprocess.run([str(Path(sys.executable).parent / "lerobot-train"), *policy_args,
+                           "--policy.push_to_hub=false", "--policy.device=cpu",
+                           f"--dataset.repo_id={dataset.repo_id}", f"--dataset.root={dataset.root}",
+                           "--steps=2", "--batch_size=2", "--num_workers=0", f"--output_dir={out}", "--save_freq=2"],
+                          capture_output=True, text=True, timeout=600, cwd=Path(out).parent)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return Path(out) / "checkpoints" / "last" / "pretrained_model"

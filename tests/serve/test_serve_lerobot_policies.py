@@ -2,30 +2,21 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from serve_helpers import lerobot_train
 
 from smolmem.serve.control import ControlLoop, LoopConfig
 from smolmem.serve.link import RemotePolicy
 
-BIN = Path(sys.executable).parent
-
 
 @pytest.fixture(scope="module")
 def act_checkpoint(cue_dataset, tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("act") / "run"
-    proc = subprocess.run([str(BIN / "lerobot-train"), "--policy.type=act", "--policy.push_to_hub=false",
-                           "--policy.device=cpu", "--policy.pretrained_backbone_weights=null",
-                           "--policy.chunk_size=20", "--policy.n_action_steps=20", "--policy.dim_model=64",
-                           "--policy.dim_feedforward=128", "--policy.n_encoder_layers=1",
-                           f"--dataset.repo_id={cue_dataset.repo_id}", f"--dataset.root={cue_dataset.root}",
-                           "--steps=2", "--batch_size=2", "--num_workers=0", f"--output_dir={out}", "--save_freq=2"],
-                          capture_output=True, text=True, timeout=600, cwd=out.parent)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return out / "checkpoints" / "last" / "pretrained_model"
+    return lerobot_train(cue_dataset, tmp_path_factory.mktemp("act") / "run", "--policy.type=act",
+                         "--policy.pretrained_backbone_weights=null", "--policy.chunk_size=20",
+                         "--policy.n_action_steps=20", "--policy.dim_model=64", "--policy.dim_feedforward=128",
+                         "--policy.n_encoder_layers=1")
 
 
 def test_an_act_checkpoint_drives_the_twin_through_the_server(act_checkpoint, make_twin):
