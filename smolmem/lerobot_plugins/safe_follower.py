@@ -108,7 +108,7 @@ class SmolMemSOFollower(SOFollower):
         return out
 
     def _diagnose(self, err: Exception) -> str:
-        """Which servo failed the connect, and why: no status packet at all, or status error bits."""
+        """Which servo failed (at connect or mid-run), and why: no status packet at all, or status error bits."""
         ph, port = self.bus.packet_handler, self.bus.port_handler
         try:
             for motor, m in self.bus.motors.items():
@@ -145,11 +145,17 @@ class SmolMemSOFollower(SOFollower):
             self.bus.port_handler.closePort()
 
     def torque_off(self) -> None:
-        """Best effort, whatever state the bus is in."""
-        try:
-            self.bus.disable_torque(num_retry=2)
-        except Exception:
-            logger.exception("could not switch torque off on %s: switch the arm's power off", self.config.port)
+        """Best effort, whatever state the bus is in: servo by servo, so one that no longer answers does not
+        keep the others holding."""
+        failed = []
+        for motor in self.bus.motors:
+            try:
+                self.bus.disable_torque(motor, num_retry=2)
+            except Exception:
+                failed.append(motor)
+        if failed:
+            logger.error("could not switch torque off on %s (%s): switch the arm's power off", ", ".join(failed),
+                         self.config.port)
 
     def check_health(self, force: bool = False) -> None:
         now = time.monotonic()
@@ -175,7 +181,10 @@ class SmolMemSOFollower(SOFollower):
 
     @check_if_not_connected
     def get_observation(self) -> dict:
-        obs = super().get_observation()
+        try:
+            obs = super().get_observation()
+        except ConnectionError as err:
+            raise self._lost(err) from err
         if self.alignment is None:
             return obs
         motors = {k: v for k, v in obs.items() if k.endswith(".pos")}
@@ -214,9 +223,17 @@ class SmolMemSOFollower(SOFollower):
             return {f"{m}.pos": v for m, v in goal.items()}
         except SmolMemError:
             raise
+        except ConnectionError as err:
+            raise self._lost(err) from err
         except BaseException:
             self.torque_off()
             raise
+
+    def _lost(self, err: Exception) -> SmolMemError:
+        """A read or write that failed mid-run: torque off on every servo that still listens, and which one
+        stopped answering (LeRobot's own message names none)."""
+        self.torque_off()
+        return SmolMemError(f"mid-run, {self._diagnose(err)}; torque is off on every servo that still answers")
 
     def disconnect(self) -> None:
         try:

@@ -157,3 +157,17 @@ def test_a_joint_that_lags_while_moving_is_not_a_stall():
     for i in range(20, 30):  # the same, stuck
         got = d.update({"shoulder_lift": 800}, {"shoulder_lift": 8.0}, i * 0.05, {"shoulder_lift": 40.0})
     assert got == "shoulder_lift"
+
+
+def test_a_servo_that_goes_silent_mid_run_is_named_and_the_others_let_go(arm):
+    bus, robot = arm()
+    robot.connect()
+    robot.send_action({"elbow_flex.pos": robot.get_observation()["elbow_flex.pos"] + 2.0})
+    bus.servo(4).add_fault(Fault("silent"))  # a cable pulled out of wrist_flex
+    with pytest.raises(SmolMemError, match=r"mid-run, servo 'wrist_flex' \(ID 4\) on /dev/pts/\d+ does not answer"):
+        robot.get_observation()
+    assert all(bus.servo(i).get("Torque_Enable") == 0 for i in (1, 2, 3, 5, 6))
+    bus.servo(4).clear_faults()
+    bus.servo(2).add_fault(Fault("silent"))  # the arm is still connected: the next command is diagnosed too
+    with pytest.raises(SmolMemError, match=r"mid-run, servo 'shoulder_lift' \(ID 2\)"):
+        robot.send_action({"elbow_flex.pos": 0.0})
