@@ -45,10 +45,10 @@ def twin_frames(size: int, n: int = 30) -> list[dict]:
 
 
 def chunks(path: str, frames: list[dict], dtype: str, steps: int) -> tuple[np.ndarray, list[float]]:
+    import torch
+
     from smolmem.serve.engine import PolicyEngine
     from smolmem.serve.sessions import Session
-
-    import torch
 
     torch.manual_seed(0)  # a checkpoint built without VLM weights (load_vlm_weights=false) draws them at load
     engine = PolicyEngine(path, overrides={"n_action_steps": 50, "num_steps": steps, "inference_dtype": dtype})

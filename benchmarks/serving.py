@@ -150,18 +150,26 @@ def four_clients(server: Server, size: int, seeds: list[int]) -> tuple[list[dict
 
 
 def lerobot_reference(path: str, size: int, seconds: float) -> dict:
-    """LeRobot's async server (a subprocess) and robot client (here) with SmolVLA on the twin."""
+    """LeRobot's async server (a subprocess) and robot client (here) with SmolVLA on the twin. Both write log files
+    under ./logs at import, so both run in a temporary folder."""
     import threading
 
-    from lerobot.async_inference.configs import RobotClientConfig
-    from lerobot.async_inference.robot_client import RobotClient
+    path = str(Path(path).resolve()) if Path(path).exists() else path  # both run in another folder
+    logs = tempfile.mkdtemp(prefix="lerobot-async-")
+    here = os.getcwd()
+    os.chdir(logs)
+    try:
+        from lerobot.async_inference.configs import RobotClientConfig
+        from lerobot.async_inference.robot_client import RobotClient
+    finally:
+        os.chdir(here)
 
     from smolmem.lerobot_plugins.twin_robot import SO101TwinConfig
 
     port = free_port()
     server = subprocess.Popen([sys.executable, "-m", "lerobot.async_inference.policy_server", "--host=127.0.0.1",
                                f"--port={port}", "--fps=30"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                              text=True, env=ENV)
+                              text=True, env=ENV, cwd=logs)
     try:
         deadline = time.monotonic() + 120
         while not _accepts(port) and time.monotonic() < deadline:

@@ -112,11 +112,9 @@ def _overrides(args) -> dict:
 
 def cmd_serve(args) -> int:
     from smolmem.serve.engine import PolicyEngine
-    from smolmem.serve.server import PolicyServer, is_loopback, read_token
+    from smolmem.serve.server import PolicyServer, read_token, require_token_off_loopback
 
-    if not is_loopback(args.host) and args.token_file is None:
-        raise SmolMemError(f"--host {args.host} is reachable from other machines: add --token-file FILE (robots pass "
-                           "the same file) or serve on 127.0.0.1")
+    require_token_off_loopback(args.host, args.token_file is not None)  # before the minutes a policy may take to load
     token = read_token(args.token_file, create=True) if args.token_file else None
     _set_threads(args.threads)
     print(f"loading {args.policy} ...", flush=True)
@@ -148,6 +146,8 @@ def cmd_run(args) -> int:
     twin = is_twin(robot)
     if not twin and not args.episode_time_s:
         raise SmolMemError("a real arm needs --episode-time-s (how long each episode runs)")
+    if twin and args.seed is not None:
+        raise SmolMemError("a twin seeds its scenes itself: pass --robot.seed instead of --seed")
     mode = args.mode or ("async" if args.server else "sync")
     loop_cfg = LoopConfig(fps=args.fps, mode=mode, chunk_threshold=args.chunk_threshold, aggregate=args.aggregate,
                           skip_similar=not args.no_skip_similar, realtime=not (args.no_realtime and twin),
@@ -182,8 +182,6 @@ def cmd_run(args) -> int:
             view, on_tick = _rerun_view(args.rerun, robot, f"{robot_type} {mode}")
         loop = ControlLoop(robot, policy, loop_cfg, task=task, on_tick=on_tick)
         seed = args.seed if args.seed is not None else int(getattr(config, "seed", 0) or 0)
-        if twin and args.seed is not None and args.seed != getattr(config, "seed", args.seed):
-            raise SmolMemError("a twin seeds its scenes itself: pass --robot.seed instead of --seed")
         print(f"{robot_type}: {args.episodes} episode(s), {mode} at {args.fps:g} fps, task {task!r}", flush=True)
 
         def progress(res) -> None:

@@ -192,15 +192,13 @@ class ControlLoop:
                 if hold is None:
                     hold = frame[STATE_KEY].copy() if STATE_KEY in frame else None
                 remaining = actions.remaining(step)
-                want_chunk = remaining == 0 if worker is None else remaining <= cfg.chunk_threshold * chunk
                 sent = False
                 if step == 0 or (worker is None and remaining == 0):
                     # the first chunk and every synchronous chunk: wait for it
-                    if worker is not None:
-                        worker.drain()
                     self._act_now(actions, result, frame, step, step == 0, seed)
                     last_sent, sent = frame, True
-                elif worker is not None and want_chunk and not worker.act_pending:
+                elif (worker is not None and remaining <= cfg.chunk_threshold * chunk
+                      and not worker.act_pending):
                     # a similar frame is skipped only while the queue outlasts a request's latency
                     latency = max(result.chunk_latency_s[-5:], default=0.5)
                     margin = int(np.ceil(2 * latency * cfg.fps)) + 2
@@ -301,9 +299,6 @@ class _Worker:
                 if kind == "act":
                     self.act_pending = False
                 self._jobs.task_done()
-
-    def drain(self) -> None:
-        self._jobs.join()
 
     def stop(self) -> None:
         self._jobs.put(None)

@@ -48,7 +48,6 @@ class PolicySpec:
     chunk_size: int  # actions per chunk returned (the policy's n_action_steps)
     observe_every: int  # memory-only frames at multiples of this step (0: the policy has no memory)
     memory: bool
-    fps: float | None = None
 
     @property
     def cameras(self) -> list[str]:
@@ -193,7 +192,6 @@ class PolicyEngine:
             session.before_last = memory
             session.memory = self._export()
             session.last_step = step
-            session.requests += 1
             return Reply(step=step, actions=actions, compute_s=time.perf_counter() - start,
                          memory_gate=self._gate(), memory_entries=int(getattr(self.policy, "memory_entries", 0)))
 

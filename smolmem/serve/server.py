@@ -41,6 +41,12 @@ def is_loopback(host: str) -> bool:
         return False
 
 
+def require_token_off_loopback(host: str, has_token: bool) -> None:
+    if not is_loopback(host) and not has_token:
+        raise SmolMemError(f"--host {host} is reachable from other machines: add --token-file FILE (robots pass "
+                           "the same file) or serve on 127.0.0.1")
+
+
 def read_token(path: str | Path, create: bool = False) -> str:
     """The token in `path`; with `create`, a missing file gets a fresh random token (mode 0600)."""
     path = Path(path)
@@ -191,9 +197,7 @@ class PolicyServer:
     def __init__(self, engine: PolicyEngine, host: str = "127.0.0.1", port: int = DEFAULT_PORT,
                  token: str | None = None, session_timeout_s: float = 60.0, max_sessions: int = 16,
                  max_message_bytes: int | None = None, workers: int = 8):
-        if not is_loopback(host) and not token:
-            raise SmolMemError(f"--host {host} is reachable from other machines: give a --token-file (robots send "
-                               "the same token) or serve on 127.0.0.1")
+        require_token_off_loopback(host, bool(token))
         self.engine = engine
         self.host = host
         self.sessions = SessionStore(session_timeout_s, max_sessions)

@@ -35,7 +35,6 @@ class Session:
     memory: dict[str, Tensor] | None = None  # None: empty (a new episode)
     last_step: int = -1
     before_last: dict[str, Tensor] | None = None  # the memory before the request of `last_step`
-    requests: int = 0
     last_seen: float = field(default_factory=time.monotonic)
 
     def start_episode(self, seed: int) -> None:
