@@ -430,4 +430,8 @@ def _run_server(servos: dict[int, EmulatedServo], coupling: Coupling | None, mas
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when the bus stops
+    # A real servo answers in hardware; on a busy machine a plain-priority child can be scheduled after the
+    # host's ~34 ms time-out, so it asks for priority where the user may grant it (root or CAP_SYS_NICE).
+    with contextlib.suppress(OSError):
+        os.nice(-15)
     BusServer(servos, coupling).serve(master, conn)

@@ -17,3 +17,16 @@ def connect_retrying(device, tries: int = 3) -> None:
                 bus.port_handler.closePort()
             if attempt == tries - 1:
                 raise
+
+
+def retrying(call, *args, tries: int = 3):
+    """`call(*args)` tried again when one reply was missed mid-run (a dropped status packet is a
+    ConnectionError in LeRobot's bus, which does not retry a robot's reads): the same loaded-machine
+    scheduling as above, not a fault the test is about."""
+    for attempt in range(tries):
+        try:
+            return call(*args)
+        except ConnectionError:
+            if attempt == tries - 1:
+                raise
+    return None

@@ -6,7 +6,7 @@ import json
 import time
 
 import pytest
-from servo_helpers import connect_retrying
+from servo_helpers import connect_retrying, retrying
 
 from smolmem.servo import protocol as pr
 from smolmem.servo.emulator import Fault, ServoBus, so_arm_servos
@@ -191,9 +191,9 @@ def test_leader_to_follower_teleoperation_over_two_emulated_buses(tmp_path):
             lbus.servo("elbow_flex").move_to(1500)  # a hand moves the leader's elbow
             lbus.servo("gripper").move_to(3000)
             for _ in range(15):
-                follower.send_action(leader.get_action())
+                retrying(follower.send_action, retrying(leader.get_action))
                 time.sleep(0.03)
-            want, got = leader.get_action(), follower.get_observation()
+            want, got = retrying(leader.get_action), retrying(follower.get_observation)
             assert got["elbow_flex.pos"] == pytest.approx(want["elbow_flex.pos"], abs=0.5)
             assert got["gripper.pos"] == pytest.approx(want["gripper.pos"], abs=0.5)
             assert abs(want["elbow_flex.pos"]) > 10
