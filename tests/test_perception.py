@@ -187,3 +187,47 @@ def test_labels_project_onto_the_named_cube_and_the_heatmap_loss_rewards_finding
     assert heatmap_loss({"top": right}, {"top": points}, 0.1) < heatmap_loss({"top": wrong}, {"top": points}, 0.1)
     hidden = torch.full_like(points, float("nan"))
     assert heatmap_loss({"top": wrong}, {"top": hidden}, 0.1) == 0
+
+
+def test_the_locator_finds_the_named_cube_at_full_resolution_from_a_guess_cells_away():
+    """A 3-pixel cube named by colour beside a distractor in the same window: from guesses ~3 pixels off (where a
+    4x-downsampled peak lands), the trained locator puts it within a pixel, and naming the other colour moves it."""
+    from smolmem.perception.model import ObjectLocator
+
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    size, colours = 48, {"red": (1.0, -1.0, -1.0), "blue": (-1.0, -1.0, 1.0)}
+    vocab = {"red": 0, "blue": 1}
+    text_of = torch.nn.Embedding(2, 8)
+
+    def batch(n: int):
+        images = torch.full((n, 3, size, size), -0.2) + 0.05 * torch.randn(n, 3, size, size)
+        named, where = [], []
+        for i in range(n):
+            spots = rng.integers(12, size - 12, size=(2, 2))
+            spots[1] = spots[0] + rng.choice([-1, 1], size=2) * rng.integers(4, 7, size=2)  # the distractor nearby
+            order = list(colours) if rng.random() < 0.5 else list(colours)[::-1]
+            for (x, y), colour in zip(spots, order, strict=True):
+                images[i, :, y - 1:y + 2, x - 1:x + 2] = torch.tensor(colours[colour])[:, None, None]
+            named.append(vocab[order[0]])
+            where.append((spots[0] * 2 + 1) / size - 1)  # pixel centre in [-1, 1]
+        truth = torch.tensor(np.array(where), dtype=torch.float32)
+        guess = truth + torch.randn(n, 2) * 3 * 2 / size
+        return images, torch.tensor(named), truth, guess
+
+    locator = ObjectLocator(16, size, text_dim=8)
+    params = [*locator.parameters(), *text_of.parameters()]
+    optim = torch.optim.Adam(params, lr=3e-3)
+    for _ in range(150):
+        images, named, truth, guess = batch(16)
+        loss = ((locator(images, guess, text_of(named)) - truth) * size / 2).abs().mean()
+        optim.zero_grad()
+        loss.backward()
+        optim.step()
+    images, named, truth, guess = batch(200)
+    with torch.no_grad():
+        found = (locator(images, guess, text_of(named)) - truth).norm(dim=-1) * size / 2
+        other = (locator(images, guess, text_of(1 - named)) - truth).norm(dim=-1) * size / 2
+    before = (guess - truth).norm(dim=-1) * size / 2
+    assert before.median() > 3 and found.median() < 1.0, (before.median(), found.median())
+    assert other.median() > 3  # the instruction chooses the cube

@@ -41,6 +41,11 @@ def test_labels_from_the_joints_alone_match_where_the_expert_grasped_and_release
             assert np.linalg.norm(label[:2] + OPEN_JAW_OFFSET * heading - truth[:2]) < 0.004
             assert abs(label[3] - truth[3]) < math.radians(1)
             assert np.linalg.norm(label[4:6] - truth[4:6]) < 0.004
+            # the point between the open jaws, by the kinematics alone, is on the cube (a 2.5 cm cube: within 6 mm)
+            grasp = grip_events(np.array(actions)[:, -1]).grasp
+            ahead = kinematics.jaw_offset(np.array(states)[grasp])
+            assert 0.008 < ahead < 0.02
+            assert np.linalg.norm(label[:2] + ahead * heading - truth[:2]) < 0.006
     finally:
         env.close()
 
@@ -209,6 +214,38 @@ def test_the_calibrated_cameras_rays_invert_its_projection_and_a_shift_moves_ima
     xy = new_targets[0, i:i + 2] * model.std[i:i + 2] + model.mean[i:i + 2]
     torch.testing.assert_close(xy, ray_plane_xy(moved["top"][:, 0], camera, 0.014)[0])
 
+    # relocation: the object's patch alone moves to a new spot on the table, clear of the goal, its label with it
+    from smolmem.perception.train import relocate_object
+
+    image = torch.rand(1, 3, size, size) * 0.1
+    image[0, :, row - 1:row + 2, col - 1:col + 2] = 1.0  # a 3-pixel cube
+    far = image[0, :, 50, 50].clone()  # a pixel far from both patches
+    placed, where, new_targets, centres = relocate_object(model, {"top": image}, {"top": points}, targets,
+                                                          {"top": points[:, 0].clone()}, 1.0, 5, (8, 8, 40, 40),
+                                                          np.random.default_rng(0))
+    step = ((where["top"][0, 0] - points[0, 0]) * size / 2).round().long()
+    assert step.abs().max() > 2 and torch.equal(where["top"][0, 1], points[0, 1])  # the goal stays
+    nx, ny = col + int(step[0]), row + int(step[1])
+    assert 8 <= nx <= 40 and 8 <= ny <= 40
+    assert torch.equal(placed["top"][0, :, ny - 1:ny + 2, nx - 1:nx + 2], torch.ones(3, 3, 3))
+    assert placed["top"][0, :, row - 1:row + 2, col - 1:col + 2].max() < 1.0  # table where the cube was
+    torch.testing.assert_close(placed["top"][0, :, 50, 50], far)
+    torch.testing.assert_close(centres["top"], where["top"][:, 0])
+    xy = new_targets[0, i:i + 2] * model.std[i:i + 2] + model.mean[i:i + 2]
+    torch.testing.assert_close(xy, ray_plane_xy(where["top"][:, 0], camera, 0.014)[0])
+    # told that the object sits 1 cm ahead of the grasp point, the labels it moves are the grasp point's
+    model.config.object_ahead = 0.01
+    targets = torch.zeros(1, len(TARGET_NAMES))
+    targets[0, TARGET_NAMES.index("object.cos4yaw")] = (1.0 - model.mean[4]) / model.std[4]  # yaw 0: heading +x
+    _, where, new_targets, _ = relocate_object(model, {"top": image}, {"top": points}, targets, None, 1.0, 5,
+                                               (8, 8, 40, 40), np.random.default_rng(0))
+    xy = new_targets[0, i:i + 2] * model.std[i:i + 2] + model.mean[i:i + 2]
+    torch.testing.assert_close(xy, ray_plane_xy(where["top"][:, 0], camera, 0.014)[0] - torch.tensor([0.01, 0.0]))
+    model.config.object_ahead = 0.0
+    unchanged, same, _, _ = relocate_object(model, {"top": image}, {"top": points}, targets, None, 0.0, 5,
+                                            (8, 8, 40, 40), np.random.default_rng(0))
+    assert torch.equal(unchanged["top"], image) and torch.equal(same["top"], points)
+
 
 @pytest.mark.slow
 def test_record_label_train_attach_then_lerobot_eval_runs_the_one_checkpoint_on_pixels(tmp_path):
@@ -260,3 +297,39 @@ def test_record_label_train_attach_then_lerobot_eval_runs_the_one_checkpoint_on_
     info = evaluate(EvalSpec(policy_path=str(tmp_path / "seeing"), task="SO101PickPlace-v0", episodes=1, videos=0,
                              image_size=64, workers=1))
     assert info["spec"]["environment_state"] is None and len(info["per_episode"]) == 1
+
+
+def test_the_arm_in_the_image_corrects_a_camera_knocked_off_its_calibration():
+    """Keypoint 2 finds the arm's tool; where the calibration puts it at the start pose is known, so a camera
+    that has moved shows as the tool's offset, and the object's and goal's points move back by it (too far an
+    offset means the arm is not in its start pose: nothing moves)."""
+    import torch
+
+    from smolmem.perception.model import PAD, UNK, LayoutPerception, LayoutPerceptionConfig, grid_coordinates
+    from smolmem.perception.train import camera_model
+
+    size = 64
+    config = LayoutPerceptionConfig(cameras=["top"], image_size=size, channels=8, keypoints=3, vocab=[PAD, UNK],
+                                    yaw_crops={}, calibrated=camera_model("so101", "top"), plane_z=[0.014, 0.0],
+                                    reference_uv=[0.0, -0.5], max_reference_px=8.0)
+    model = LayoutPerception(config)
+    cells = grid_coordinates(16)
+
+    def maps_with_tool_at(col: int, row: int) -> torch.Tensor:
+        maps = torch.full((1, 3, 16, 16), -30.0)
+        maps[0, :2, 8, 8] = 30.0  # object and goal
+        maps[0, 2, row, col] = 30.0
+        return maps
+
+    col, row = int((cells - 0.0).abs().argmin()), int((cells + 0.5).abs().argmin())
+    maps = maps_with_tool_at(col + 1, row)  # a few pixels off where the calibration puts the tool
+    offset = model.camera_offset(maps)
+    expected = torch.tensor([[cells[col + 1] - 0.0, cells[row] + 0.5]])
+    torch.testing.assert_close(offset, expected)
+    out = model._place_by_geometry(torch.zeros(1, 7), maps)
+    plain = LayoutPerception(LayoutPerceptionConfig(**{**config.__dict__, "reference_uv": None}))
+    moved = out[0, 0:2] * model.std[0:2] + model.mean[0:2]
+    still = plain._place_by_geometry(torch.zeros(1, 7), maps)[0, 0:2] * model.std[0:2] + model.mean[0:2]
+    assert (moved - still).norm() > 0.005  # the object moved back by the camera's offset, ~1.8 cm of table a cell
+    far = model.camera_offset(maps_with_tool_at(col + 3, row))  # 10 px off: not the start pose
+    assert torch.equal(far, torch.zeros(1, 2))

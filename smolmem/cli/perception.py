@@ -3,6 +3,7 @@ learnt from a recording's own kinematics or from twin renders, and made part of 
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 from smolmem.errors import SmolMemError
@@ -10,6 +11,10 @@ from smolmem.errors import SmolMemError
 # Chosen on validation seeds 100000-100099 (benchmarks/results/pick_place_from_recording.json)
 DATASET_SHIFT_PX = 10
 DATASET_HEATMAP_WEIGHT = 1.0
+DATASET_RELOCATE = 0.5
+DATASET_LOCATE_PX = 0
+DATASET_FIND_OBJECT = True
+DATASET_ARM_REFERENCE = True
 RENDER_HEATMAP_WEIGHT = 0.1
 
 
@@ -53,6 +58,20 @@ def add_parser(sub) -> None:
                     help="with --dataset-root: frames read before each grasp (default 8, every 4th)")
     tr.add_argument("--shift-px", type=int, default=None,
                     help=f"with --calibrated: shift augmentation of the top image, in pixels (default {DATASET_SHIFT_PX})")
+    tr.add_argument("--relocate", type=float, default=None,
+                    help="with --calibrated: share of top images whose object is moved to another spot of the "
+                         f"table, its label with it (default {DATASET_RELOCATE}; 0: off)")
+    tr.add_argument("--locate-px", type=int, default=None,
+                    help="with --calibrated: side in pixels of the full-resolution window the object is found again "
+                         f"in before its ray is cast (default {DATASET_LOCATE_PX}; 0: the coarse peak alone)")
+    tr.add_argument("--find-object", action=argparse.BooleanOptionalAction, default=None,
+                    help="with --calibrated: the keypoints find the object itself, where it sat between the open "
+                         "jaws, and the grasp point is placed from it (default "
+                         f"{'on' if DATASET_FIND_OBJECT else 'off'}; --no-find-object: they find the grasp point)")
+    tr.add_argument("--arm-reference", action=argparse.BooleanOptionalAction, default=None,
+                    help="with --calibrated: find the arm's tool in the top image and correct the camera's "
+                         "calibration by how far off it appears, at each episode's first frame (default "
+                         f"{'on' if DATASET_ARM_REFERENCE else 'off'})")
     tr.add_argument("--heatmap-weight", type=float, default=None,
                     help=f"weight of the keypoint targets' loss (default {RENDER_HEATMAP_WEIGHT} on renders, "
                          f"{DATASET_HEATMAP_WEIGHT} with --calibrated)")
@@ -108,6 +127,10 @@ def cmd_train(args) -> int:
     for name in ("layouts", "val_layouts", "steps", "batch_size", "frames_per_episode"):
         if getattr(args, name) < 1:
             raise SmolMemError(f"--{name.replace('_', '-')} must be at least 1")
+    if args.relocate is not None and not 0 <= args.relocate <= 1:
+        raise SmolMemError(f"--relocate is a share of the images, 0 to 1 (got {args.relocate})")
+    if args.locate_px is not None and args.locate_px != 0 and not 8 <= args.locate_px <= args.image_size // 2:
+        raise SmolMemError(f"--locate-px must be 0 (off) or 8 to {args.image_size // 2} pixels (got {args.locate_px})")
     spec = PerceptionTrainSpec(output_dir=args.output, task=args.task, robot=args.robot.lower(),
                                layouts=args.layouts, val_layouts=args.val_layouts, steps=args.steps,
                                batch_size=args.batch_size, lr=args.lr, cameras=args.cameras.split(","),
@@ -115,6 +138,14 @@ def cmd_train(args) -> int:
                                dataset_root=args.dataset_root, dataset_repo_id=args.repo_id,
                                calibrated_cameras=args.calibrated, frames_per_episode=args.frames_per_episode,
                                shift_px=(DATASET_SHIFT_PX if args.shift_px is None else args.shift_px)
+                               if calibrated else 0,
+                               relocate=(DATASET_RELOCATE if args.relocate is None else args.relocate)
+                               if calibrated else 0.0,
+                               find_object=(DATASET_FIND_OBJECT if args.find_object is None else args.find_object)
+                               and calibrated,
+                               arm_reference=(DATASET_ARM_REFERENCE if args.arm_reference is None
+                                              else args.arm_reference) and calibrated,
+                               locate_px=(DATASET_LOCATE_PX if args.locate_px is None else args.locate_px)
                                if calibrated else 0,
                                heatmap_weight=args.heatmap_weight if args.heatmap_weight is not None else
                                DATASET_HEATMAP_WEIGHT if calibrated else RENDER_HEATMAP_WEIGHT)

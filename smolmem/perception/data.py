@@ -14,7 +14,8 @@ from smolmem.errors import SmolMemError
 @dataclass
 class LayoutFrames:
     """N first frames: images per camera (N, H, W, 3 uint8), instructions, layout states (N, 6), seeds, and
-    where the object and the goal appear in each camera (N, 2, 2: (u, v) in [-1, 1], NaN when out of view)."""
+    where the object and the goal appear in each camera (N, 2, 2: (u, v) in [-1, 1], NaN when out of view; from a
+    recording, N, 3, 2: the third is the arm's tool centre point at that frame)."""
 
     images: dict[str, np.ndarray]
     instructions: list[str]
@@ -66,11 +67,14 @@ def render_layouts(task: str, robot: str, seeds: list[int], cameras: list[str], 
 
 
 def dataset_frames(dataset, layouts: dict[int, np.ndarray], cameras: list[str], kinematics=None,
-                   progress: bool = True, frames: dict[int, list[int]] | None = None) -> LayoutFrames:
+                   progress: bool = True, frames: dict[int, list[int]] | None = None,
+                   object_ahead: float = 0.0) -> LayoutFrames:
     """The first frame of each labelled episode of a LeRobotDataset (or the frames listed per episode in
     `frames`, frame indices within it, all showing the layout before the grasp), with its kinematic layout
     (`smolmem.perception.kinematic`). With `kinematics` (an ArmKinematics: a calibrated rig, the cameras' poses
-    known), also where the grasp and release points appear in each camera at that frame's arm pose."""
+    known), also where the grasp and release points appear in each camera at that frame's arm pose; the object's
+    point `object_ahead` metres in front of the grasp point along the jaw heading (where it sat between the jaws),
+    and the arm's own tool centre point at that frame (a point the calibration can be checked against)."""
     keys = {c: f"observation.images.{c}" for c in cameras}
     missing = [k for k in keys.values() if k not in dataset.meta.features]
     if missing:
@@ -91,9 +95,10 @@ def dataset_frames(dataset, layouts: dict[int, np.ndarray], cameras: list[str], 
         task = tasks[ep]
         instructions.append(task[0] if isinstance(task, list | tuple | np.ndarray) else str(task))
         if points is not None:
-            kinematics.pose(item["observation.state"].numpy())
+            tcp, _ = kinematics.pose(item["observation.state"].numpy())
             state = layouts[ep]
-            world = np.array([state[:3], [*state[4:6], 0.0]])
+            ahead = object_ahead * np.array([np.cos(state[3]), np.sin(state[3]), 0.0])
+            world = np.array([state[:3] + ahead, [*state[4:6], 0.0], tcp])
             for c in cameras:
                 points[c].append(project(kinematics.model, kinematics.data, kinematics.handles.cameras[c], world))
     return LayoutFrames(images={c: np.stack(v) for c, v in images.items()}, instructions=instructions,

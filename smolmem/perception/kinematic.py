@@ -15,7 +15,7 @@ from __future__ import annotations
 import logging
 import shutil
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import mujoco
@@ -71,6 +71,8 @@ class ArmKinematics:
         self.model, self.data = handles.model, mujoco.MjData(handles.model)
         self.qpos, self.site = handles.arm_qpos, handles.tcp_site
         self.handles = handles
+        self.jaws = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, f"arm/{name}")
+                     for name in ("fixed_jaw", "moving_jaw")]
 
     def pose(self, joints: np.ndarray) -> tuple[np.ndarray, float]:
         """(x, y, z) of the tool centre point in metres (world frame) and the jaw heading in radians."""
@@ -80,6 +82,17 @@ class ArmKinematics:
         mujoco.mj_camlight(self.model, self.data)  # the cameras' poses too: a wrist camera moves with the arm
         rot = self.data.site_xmat[self.site].reshape(3, 3)
         return self.data.site_xpos[self.site].copy(), float(np.arctan2(rot[1, 0], rot[0, 0]))
+
+
+    def jaw_offset(self, joints: np.ndarray) -> float:
+        """How far in front of the tool centre point, along the jaw heading, the point midway between the two jaws
+        is at this pose (metres): where an object sits between open jaws before they close on it."""
+        tcp, _ = self.pose(joints)
+        if min(self.jaws) < 0:
+            raise SmolMemError("the arm's model names no fixed_jaw and moving_jaw geoms to find the jaws' opening by")
+        rot = self.data.site_xmat[self.site].reshape(3, 3)
+        middle = (self.data.geom_xpos[self.jaws[0]] + self.data.geom_xpos[self.jaws[1]]) / 2
+        return float((middle - tcp) @ rot[:, 0])
 
 
 def wrap_quarter_turn(yaw: float) -> float:
@@ -109,6 +122,8 @@ class EpisodeLayouts:
     layouts: dict[int, np.ndarray]
     skipped: list[int]
     grasps: dict[int, int]  # episode -> the frame the gripper starts closing
+    # episode -> how far in front of the grasp point the object sat, between the open jaws (ArmKinematics.jaw_offset)
+    jaw_offsets: dict[int, float] = field(default_factory=dict)
 
 
 def dataset_layouts(dataset, robot: str) -> EpisodeLayouts:
@@ -122,7 +137,7 @@ def dataset_layouts(dataset, robot: str) -> EpisodeLayouts:
     columns = dataset.hf_dataset.with_format("numpy", columns=["episode_index", "observation.state", "action"])[:]
     episodes = np.asarray(columns["episode_index"])
     states, actions = np.asarray(columns["observation.state"]), np.asarray(columns["action"])
-    layouts, skipped, grasps = {}, [], {}
+    layouts, skipped, grasps, jaw_offsets = {}, [], {}, {}
     for ep in np.unique(episodes):
         rows = episodes == ep
         events = grip_events(actions[rows][:, _GRIPPER])
@@ -131,10 +146,11 @@ def dataset_layouts(dataset, robot: str) -> EpisodeLayouts:
         else:
             layouts[int(ep)] = layout_at(states[rows], events, kinematics)
             grasps[int(ep)] = events.grasp
+            jaw_offsets[int(ep)] = kinematics.jaw_offset(states[rows][events.grasp])
     if skipped:
         logger.warning("%d episode(s) show no grasp and release and get no layout label: %s", len(skipped),
                        skipped[:20])
-    return EpisodeLayouts(layouts=layouts, skipped=skipped, grasps=grasps)
+    return EpisodeLayouts(layouts=layouts, skipped=skipped, grasps=grasps, jaw_offsets=jaw_offsets)
 
 
 def kinematic_state_names() -> list[str]:

@@ -55,6 +55,19 @@ class LayoutPerceptionConfig:
     # "pos": [x, y, z], "xmat": [9 values, camera axes as columns], "fovy": degrees}; None: the head regresses them
     calibrated: dict | None = None
     plane_z: list[float] = field(default_factory=lambda: [0.0, 0.0])
+    # With a calibrated camera: side in pixels of a full-resolution window, around where keypoint 0 peaks, in
+    # which the named object is found again (ObjectLocator) before its ray is cast; 0: the peak alone
+    locate_px: int = 0
+    # With a calibrated camera: the keypoints find the object itself, which sat this far (metres) in front of the
+    # grasp point along the jaw heading (between the open jaws); the grasp point is placed that far back along the
+    # perceived heading. 0: the keypoints find the grasp point
+    object_ahead: float = 0.0
+    # With a calibrated camera: where its calibration puts the arm's tool centre point at an episode's first frame
+    # (the recording's start pose), in [-1, 1]. Keypoint 2 finds the tool in the image, and the object's and
+    # goal's points move by how far off it appears, up to `max_reference_px` (further: the arm is not in its start
+    # pose, and nothing moves). None: the calibration is trusted as it is
+    reference_uv: list[float] | None = None
+    max_reference_px: float = 8.0
     # environment_state values that never varied in training (PickPlace's cube height at the first frame), predicted
     # exactly: a policy's normaliser divides them by a standard deviation of ~1e-10, so any error would explode
     constant_state: list[float | None] = field(default_factory=lambda: [None] * len(ENVIRONMENT_STATE_NAMES))
@@ -184,6 +197,38 @@ class CropReader(nn.Module):
         return self.net(nn.functional.grid_sample(image, grid, align_corners=False))
 
 
+class ObjectLocator(nn.Module):
+    """The named object's point, found again in a full-resolution window around a first guess. The stems' score
+    maps are 4x downsampled: one cell of the top camera is ~1.8 cm of table, and their peak lands on a cell,
+    where a grasp needs well under one. A few full-resolution convolutions, modulated by the instruction as the
+    stems are, score each pixel of the window; the soft-argmax over it moves the guess."""
+
+    def __init__(self, size: int, image_size: int, text_dim: int, channels: int = 16):
+        super().__init__()
+        c = channels
+        self.size, self.scale = size, size / image_size
+        self.net = nn.Sequential(nn.Conv2d(3, c, 3, padding=1), nn.ReLU(), nn.Conv2d(c, c, 3, padding=1), nn.ReLU(),
+                                 nn.Conv2d(c, c, 3, padding=1), nn.ReLU())
+        self.film = nn.Linear(text_dim, 2 * c)
+        self.fixed = nn.Conv2d(c, 1, 1)
+        self.query = nn.Linear(text_dim, c)
+        nn.init.zeros_(self.film.weight)
+        nn.init.zeros_(self.film.bias)
+
+    def forward(self, image: Tensor, centre: Tensor, text: Tensor) -> Tensor:
+        """image (B, 3, H, W) in [-1, 1], centre (B, 2) and the result as (x, y) in [-1, 1] image units."""
+        theta = torch.zeros(len(image), 2, 3, dtype=image.dtype, device=image.device)
+        theta[:, 0, 0] = theta[:, 1, 1] = self.scale
+        theta[:, :, 2] = centre
+        grid = nn.functional.affine_grid(theta, [len(image), 3, self.size, self.size], align_corners=False)
+        x = self.net(nn.functional.grid_sample(image, grid, align_corners=False))
+        gamma, beta = self.film(text)[:, :, None, None].chunk(2, dim=1)
+        x = x * (1 + gamma) + beta
+        logits = self.fixed(x)[:, 0] + torch.einsum("bchw,bc->bhw", x, self.query(text))
+        prob = logits.flatten(1).softmax(-1).view_as(logits)
+        return centre + expected_xy(prob) * self.scale
+
+
 class LayoutPerception(nn.Module):
     """Images (uint8 NHWC per camera) + instruction -> the twin's layout environment_state."""
 
@@ -204,6 +249,7 @@ class LayoutPerception(nn.Module):
         if self.crops:
             width = sum(crop.dim + 2 for crop in self.crops.values())  # each window's features and its centre
             self.yaw_head = nn.Sequential(nn.Linear(width, 128), nn.ReLU(), nn.Linear(128, 2))
+        self.locator = ObjectLocator(c.locate_px, c.image_size, c.text_dim) if c.calibrated and c.locate_px else None
         self.register_buffer("mean", torch.tensor(c.target_mean, dtype=torch.float32), persistent=False)
         self.register_buffer("std", torch.tensor(c.target_std, dtype=torch.float32), persistent=False)
 
@@ -214,34 +260,67 @@ class LayoutPerception(nn.Module):
         return torch.cat([h[0], h[1]], dim=-1)
 
     def forward(self, images: dict[str, Tensor], token_ids: Tensor, lengths: Tensor, return_maps: bool = False,
-                crop_centres: dict[str, Tensor] | None = None) -> Tensor | tuple[Tensor, dict[str, Tensor]]:
+                crop_centres: dict[str, Tensor] | None = None,
+                references: Tensor | None = None) -> Tensor | tuple[Tensor, dict[str, Tensor]]:
         """Normalised targets (B, 7) from float images (B, 3, H, W) in [0, 1]; with `return_maps`, also each
         camera's keypoint score maps (keypoint 0 is trained onto the object, 1 onto the goal). The yaw windows
-        sit where keypoint 0 peaks, or at `crop_centres` (B, 2 per camera; NaN rows: the peak)."""
+        sit where keypoint 0 peaks, or at `crop_centres` (B, 2 per camera; NaN rows: the peak). `references` (B, 2):
+        where the calibration puts the tool in each image (training frames; default: `reference_uv`)."""
         text = self.encode_text(token_ids, lengths)
-        points, maps, seen = [], {}, []
+        points, maps, seen, located = [], {}, [], None
+        geometric = self.config.calibrated["camera"] if self.config.calibrated else None
         for cam in self.config.cameras:
             image = images[cam] * 2 - 1
             keypoints, maps[cam] = self.stems[cam](image, text)
             points.append(keypoints.flatten(1))
-            if cam in self.crops:
+            if cam in self.crops or (cam == geometric and self.locator is not None):
                 centre = peak_point(maps[cam][:, 0].detach())
                 if crop_centres is not None and cam in crop_centres:  # training: where the object truly is
                     given = crop_centres[cam]
                     centre = torch.where(torch.isnan(given), centre, given)
-                seen += [self.crops[cam](image, centre), centre]
+                if cam in self.crops:
+                    seen += [self.crops[cam](image, centre), centre]
+                if cam == geometric and self.locator is not None:
+                    located = self.locator(image, centre, text)
         out = self.head(torch.cat([*points, text], dim=-1))
-        if self.config.calibrated:
-            out = self._place_by_geometry(out, maps[self.config.calibrated["camera"]])
         if self.crops:
             yaw = TARGET_NAMES.index("object.sin4yaw")
             out = torch.cat([out[:, :yaw], self.yaw_head(torch.cat(seen, dim=-1)), out[:, yaw + 2:]], dim=-1)
+        if self.config.calibrated:
+            out = self._place_by_geometry(out, maps[geometric], located, references)
         return (out, maps) if return_maps else out
 
-    def _place_by_geometry(self, out: Tensor, maps: Tensor) -> Tensor:
-        """Normalised outputs with the object's and the goal's (x, y) from the calibrated camera's keypoints."""
+    def camera_offset(self, maps: Tensor, references: Tensor | None = None) -> Tensor:
+        """(B, 2) how far from where the calibration puts it the arm's tool appears (keypoint 2 of the calibrated
+        camera's score maps `maps`), in [-1, 1] image units; zero where that is implausibly far, or unknown."""
+        if references is None:
+            references = torch.tensor(self.config.reference_uv, dtype=maps.dtype, device=maps.device).expand(
+                len(maps), 2)
+        offset = peak_point(maps[:, 2]) - references
+        far = offset.abs().amax(-1) * self.config.image_size / 2 > self.config.max_reference_px
+        return torch.where((far | torch.isnan(offset).any(-1))[:, None], torch.zeros_like(offset), offset)
+
+    def object_to_grasp(self, xy: Tensor, normalised: Tensor) -> Tensor:
+        """(B, 2) world (x, y) of the object -> of the grasp point: `object_ahead` back along the heading that the
+        normalised outputs' (or targets') yaw columns hold."""
+        if not self.config.object_ahead:
+            return xy
+        i = TARGET_NAMES.index("object.sin4yaw")
+        sin4, cos4 = (normalised[:, i:i + 2] * self.std[i:i + 2] + self.mean[i:i + 2]).unbind(-1)
+        yaw = torch.atan2(sin4, cos4) / 4
+        return xy - self.config.object_ahead * torch.stack([torch.cos(yaw), torch.sin(yaw)], dim=-1)
+
+    def _place_by_geometry(self, out: Tensor, maps: Tensor, located: Tensor | None = None,
+                           references: Tensor | None = None) -> Tensor:
+        """Normalised outputs with the object's and the goal's (x, y) from the calibrated camera's keypoints (the
+        object's: where the locator found it, when there is one), moved by the camera's offset the arm shows."""
         cam = self.config.calibrated
-        where = [ray_plane_xy(peak_point(maps[:, k]), cam, self.config.plane_z[k]) for k in (0, 1)]
+        uv = [peak_point(maps[:, 0]) if located is None else located, peak_point(maps[:, 1])]
+        if self.config.reference_uv is not None:
+            offset = self.camera_offset(maps, references)
+            uv = [point - offset for point in uv]
+        where = [ray_plane_xy(uv[k], cam, self.config.plane_z[k]) for k in (0, 1)]
+        where[0] = self.object_to_grasp(where[0], out)
         out = out.clone()
         for k, name in enumerate(("object", "goal")):
             i = TARGET_NAMES.index(f"{name}.x")

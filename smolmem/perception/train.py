@@ -78,6 +78,23 @@ class PerceptionTrainSpec:
     # keypoint targets with it and its (x, y) labels to where the shifted points' rays meet the table (a camera
     # translated a little: new layouts for the detector out of the recorded ones); 0: off
     shift_px: int = 0
+    # With the geometric read-out: side in pixels of the full-resolution window the object is found again in
+    # (LayoutPerceptionConfig.locate_px); 0: off. Its training windows sit up to `locate_jitter_px` off the object
+    locate_px: int = 0
+    locate_jitter_px: float = 3.0
+    # With the geometric read-out: this share of training images of that camera has the object's patch swapped
+    # with a patch of the same image elsewhere on the table, its keypoint target, yaw window and (x, y) label
+    # moved with it (a new layout out of a recorded one: the recording's ~200 layouts are what the detector
+    # overfits to); 0: off
+    relocate: float = 0.0
+    # With calibrated cameras: the keypoints are taught the object itself, where it sat between the open jaws
+    # (ArmKinematics.jaw_offset), not the grasp point beside it, which only the cube's yaw places
+    find_object: bool = False
+    # With calibrated cameras: keypoint 2 finds the arm's tool, whose image point the calibration predicts from the
+    # joints, and the object's and goal's points are moved by how far off it appears (a camera knocked out of its
+    # calibrated pose, or the twin's randomised one); None: off
+    arm_reference: bool = False
+    relocate_patch_px: int = 13
 
     @property
     def from_recording(self) -> bool:
@@ -85,9 +102,10 @@ class PerceptionTrainSpec:
 
 
 def heatmap_loss(maps: dict[str, torch.Tensor], points: dict[str, torch.Tensor], sigma: float) -> torch.Tensor:
-    """Cross-entropy of keypoints 0 (object) and 1 (goal) of each camera against a Gaussian where that thing
-    appears in the image (out of view: no loss). It gives the score maps a gradient at the right cell from the
-    first step; through the soft-argmax alone a 4-pixel cube gets almost none."""
+    """Cross-entropy of keypoints 0 (object), 1 (goal) and, from a recording, 2 (the arm's tool centre point) of
+    each camera against a Gaussian where that thing appears in the image (out of view: no loss). It gives the
+    score maps a gradient at the right cell from the first step; through the soft-argmax alone a 4-pixel cube gets
+    almost none."""
     losses = []
     for cam, logits in maps.items():
         h, w = logits.shape[-2:]
@@ -97,7 +115,7 @@ def heatmap_loss(maps: dict[str, torch.Tensor], points: dict[str, torch.Tensor],
         gx, gy = grid_coordinates(w), grid_coordinates(h)
         d2 = (gx.view(1, 1, 1, w) - uv[..., 0, None, None]) ** 2 + (gy.view(1, 1, h, 1) - uv[..., 1, None, None]) ** 2
         target = torch.softmax(-d2.flatten(2) / (2 * sigma**2), dim=-1)
-        ce = -(target * logits[:, :2].flatten(2).log_softmax(-1)).sum(-1)
+        ce = -(target * logits[:, :uv.shape[1]].flatten(2).log_softmax(-1)).sum(-1)
         losses.append((ce * visible).sum() / visible.sum().clamp(min=1))
     return torch.stack(losses).mean()
 
@@ -128,8 +146,9 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
     torch.manual_seed(spec.seed)
     rng = np.random.default_rng(spec.seed)
     start = time.perf_counter()
+    train_ahead, first_frames = 0.0, None
     if spec.from_recording:
-        train, val = recorded_frames(spec)
+        train, val, train_ahead, first_frames = recorded_frames(spec)
     else:
         train = render_layouts(spec.task, spec.robot, list(range(spec.start_seed, spec.start_seed + spec.layouts)),
                                spec.cameras, spec.image_size, desc="render training layouts")
@@ -155,7 +174,13 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
     if spec.from_recording and spec.calibrated_cameras and spec.geometric_camera:
         config.calibrated = camera_model(spec.robot, spec.geometric_camera)
         config.plane_z = [float(np.median(train.states[:, 2])), 0.0]  # the grasp point's height; the table
+        config.locate_px = spec.locate_px
+        config.object_ahead = train_ahead if spec.find_object else 0.0
+        if spec.arm_reference:
+            first = train.image_points[spec.geometric_camera][first_frames, 2]
+            config.reference_uv = np.nanmedian(first, axis=0).tolist()
     model = LayoutPerception(config)
+    table = object_region(train, config) if config.calibrated else None
     norm_targets = torch.from_numpy((targets - targets.mean(0)) / np.array(config.target_std, dtype=np.float32))
     ids, lengths = model.batch_tokens(train.instructions)
     optim = torch.optim.AdamW(model.parameters(), lr=spec.lr, weight_decay=1e-4)
@@ -169,16 +194,26 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
         batch_ids = ids[index][:, : int(lengths[index].max())]
         # the yaw windows sit on the object, ~1 px off as at inference, from the first step (from where keypoint
         # 0 peaks, before it has learned to, they see no cube and the yaw never gets learned)
+        # (the locator's window, as far off as the stem's peak can be, so that it learns to move towards the object)
+        windows = set(model.crops) | ({config.calibrated["camera"]} if model.locator is not None else set())
+        jitter = spec.locate_jitter_px if model.locator is not None else 1.0
         centres = {c: torch.from_numpy(train.image_points[c][index, 0]
-                                       + rng.normal(0, 2 / spec.image_size, (len(index), 2)).astype(np.float32))
-                   for c in model.crops} if located else None
+                                       + rng.normal(0, 2 * jitter / spec.image_size, (len(index), 2))
+                                       .astype(np.float32))
+                   for c in windows} if located else None
         images = _tensors(train, index, spec.cameras)
         points = {c: torch.from_numpy(train.image_points[c][index]) for c in spec.cameras} if located else None
         batch_targets = norm_targets[index]
         if spec.shift_px and config.calibrated:
             images, points, batch_targets, centres = shift_calibrated(model, images, points, batch_targets, centres,
                                                                       spec.shift_px, rng)
-        pred, maps = model(images, batch_ids, lengths[index], return_maps=True, crop_centres=centres)
+        if spec.relocate and config.calibrated:
+            images, points, batch_targets, centres = relocate_object(model, images, points, batch_targets, centres,
+                                                                     spec.relocate, spec.relocate_patch_px,
+                                                                     table, rng)
+        references = points[config.calibrated["camera"]][:, 2] if config.reference_uv is not None else None
+        pred, maps = model(images, batch_ids, lengths[index], return_maps=True, crop_centres=centres,
+                           references=references)
         regression = torch.nn.functional.smooth_l1_loss(pred, batch_targets, beta=0.1)
         where = heatmap_loss(maps, points, spec.heatmap_sigma) if located else torch.zeros(())
         loss = regression + spec.heatmap_weight * where
@@ -213,8 +248,10 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
     return report
 
 
-def recorded_frames(spec: PerceptionTrainSpec) -> tuple[LayoutFrames, LayoutFrames]:
-    """A dataset's labelled first frames, split by episode into training and held-out layouts."""
+def recorded_frames(spec: PerceptionTrainSpec) -> tuple[LayoutFrames, LayoutFrames, float, np.ndarray]:
+    """A dataset's labelled first frames, split by episode into training and held-out layouts, how far in front
+    of the grasp point the object sat (the training episodes' median; 0 unless `spec.find_object`) and which
+    training rows are episodes' first frames."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from smolmem.perception.kinematic import ArmKinematics, dataset_layouts
@@ -232,10 +269,13 @@ def recorded_frames(spec: PerceptionTrainSpec) -> tuple[LayoutFrames, LayoutFram
     kinematics = ArmKinematics(spec.robot) if spec.calibrated_cameras else None
     per_episode = {ep: list(range(0, labels.grasps[ep], spec.frame_stride))[: spec.frames_per_episode]
                    for ep in train_eps}
+    ahead = float(np.median([labels.jaw_offsets[e] for e in train_eps])) if spec.find_object and kinematics else 0.0
     train = dataset_frames(dataset, {e: labels.layouts[e] for e in train_eps}, spec.cameras, kinematics,
-                           frames=per_episode)
-    val = dataset_frames(dataset, {e: labels.layouts[e] for e in val_eps}, spec.cameras, kinematics)
-    return train, val
+                           frames=per_episode, object_ahead=ahead)
+    val = dataset_frames(dataset, {e: labels.layouts[e] for e in val_eps}, spec.cameras, kinematics,
+                         object_ahead=ahead)
+    firsts = np.array([t == 0 for ep in sorted(train_eps) for t in (per_episode.get(ep) or [0])])
+    return train, val, ahead, firsts
 
 
 def shift_calibrated(model: LayoutPerception, images: dict[str, torch.Tensor], points: dict[str, torch.Tensor],
@@ -264,12 +304,71 @@ def shift_calibrated(model: LayoutPerception, images: dict[str, torch.Tensor], p
     for k, name in enumerate(("object", "goal")):
         j = TARGET_NAMES.index(f"{name}.x")
         xy = ray_plane_xy(moved[:, k], cfg.calibrated, cfg.plane_z[k])
+        if name == "object":
+            xy = model.object_to_grasp(xy, targets)
         keep = ~bad
         targets[keep, j:j + 2] = ((xy - model.mean[j:j + 2]) / model.std[j:j + 2])[keep]
     centres = dict(centres or {})
     if cam in centres:
         centres[cam] = centres[cam] + shift * 2 / size
     return {**images, cam: out}, {**points, cam: moved}, targets, centres or None
+
+
+def object_region(frames: LayoutFrames, config: LayoutPerceptionConfig) -> tuple[int, int, int, int]:
+    """(x0, y0, x1, y1) in pixels of the calibrated camera: where the recording's objects were (the part of the
+    table the task places them on), within which relocated objects are put."""
+    uv = frames.image_points[config.calibrated["camera"]][:, 0]
+    uv = uv[~np.isnan(uv).any(-1)]
+    px = (uv + 1) * config.image_size / 2 - 0.5
+    lo, hi = np.floor(px.min(0)).astype(int), np.ceil(px.max(0)).astype(int)
+    return int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1])
+
+
+def relocate_object(model: LayoutPerception, images: dict[str, torch.Tensor], points: dict[str, torch.Tensor],
+                    targets: torch.Tensor, centres: dict[str, torch.Tensor] | None, share: float, patch: int,
+                    region: tuple[int, int, int, int], rng: np.random.Generator):
+    """Swap the object's patch of the calibrated camera's image with one elsewhere in `region`, clear of the goal,
+    for `share` of the samples; the object's keypoint target and yaw-window centre move with it and its (x, y)
+    target goes to where the new point's ray meets the object's plane. The table is plain, so the swapped-out
+    patch is mostly table: the object has moved and nothing else has."""
+    from smolmem.perception.model import TARGET_NAMES, ray_plane_xy
+
+    cfg = model.config
+    cam, size, half = cfg.calibrated["camera"], cfg.image_size, patch // 2
+    uv = points[cam].clone()
+    pixel = (uv + 1) * size / 2 - 0.5
+    x0, y0, x1, y1 = region
+    x0, y0, x1, y1 = max(x0, half), max(y0, half), min(x1, size - 1 - half), min(y1, size - 1 - half)
+    out = images[cam].clone()
+    step = torch.zeros(len(uv), 2)
+    for i in range(len(uv)):
+        if rng.random() >= share or torch.isnan(pixel[i]).any() or x1 <= x0 or y1 <= y0:
+            continue
+        cx, cy = (int(v) for v in pixel[i, 0].round().tolist())
+        if not (half <= cx < size - half and half <= cy < size - half):
+            continue
+        for _ in range(10):  # a spot clear of the object's own patch and of the goal
+            qx, qy = int(rng.integers(x0, x1 + 1)), int(rng.integers(y0, y1 + 1))
+            clear_goal = torch.isnan(pixel[i, 1]).any() or max(abs(qx - pixel[i, 1, 0]), abs(qy - pixel[i, 1, 1])) > 3 * half
+            if max(abs(qx - cx), abs(qy - cy)) > 2 * half and clear_goal:
+                break
+        else:
+            continue
+        a = out[i, :, cy - half:cy + half + 1, cx - half:cx + half + 1].clone()
+        out[i, :, cy - half:cy + half + 1, cx - half:cx + half + 1] = out[i, :, qy - half:qy + half + 1,
+                                                                          qx - half:qx + half + 1]
+        out[i, :, qy - half:qy + half + 1, qx - half:qx + half + 1] = a
+        step[i] = torch.tensor([qx - cx, qy - cy], dtype=torch.float32) * 2 / size
+    moved = step.abs().sum(-1) > 0
+    uv[:, 0] = uv[:, 0] + step
+    targets = targets.clone()
+    j = TARGET_NAMES.index("object.x")
+    xy = model.object_to_grasp(ray_plane_xy(uv[:, 0], cfg.calibrated, cfg.plane_z[0]), targets)
+    targets[moved, j:j + 2] = ((xy - model.mean[j:j + 2]) / model.std[j:j + 2])[moved]
+    centres = dict(centres or {})
+    if cam in centres:
+        centres[cam] = centres[cam] + step
+    return {**images, cam: out}, {**points, cam: uv}, targets, centres or None
 
 
 def camera_model(robot: str, camera: str) -> dict:
