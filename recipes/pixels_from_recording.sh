@@ -3,12 +3,13 @@
 # Records expert demonstrations with only what lerobot-record writes on a real arm (cameras, joints, actions, task
 # strings), labels each episode with where the gripper closed and opened (forward kinematics of its own joints:
 # `smolmem perception label`), trains a layout perception on the recording's frames with those labels (the top
-# camera calibrated: `--calibrated`), trains SmolMem told those labels, and joins both in one checkpoint that plain
+# camera calibrated: `--calibrated`; the arm's tool in the image corrects that calibration per episode), trains SmolMem
+# told those labels, and joins both in one checkpoint that plain
 # `lerobot-eval --policy.path=OUT/seeing --env.type=smolmem --env.task=SO101PickPlace-v0` runs on pixels.
 #
 #   recipes/pixels_from_recording.sh so101            # 200 episodes, 1600 steps: the run in docs/results.md
 #
-# On a 2-core AMD EPYC (AVX2, fp32): recording ~10 min, labelling ~10 s, perception ~4.5 min, policy ~27 min
+# On a 2-core AMD EPYC (AVX2, fp32): recording ~10 min, labelling ~10 s, perception ~6 min, policy ~27 min
 # (prefill ~13 min, then ~0.55 s a step), evaluation ~2.5 min per 100 episodes with two workers.
 # A real SO-101 recording takes the same steps from `smolmem perception label` on (its camera names and sizes as
 # the perception's --cameras / --image-size; the top camera's pose must be the twin's for --calibrated).

@@ -182,3 +182,43 @@ def test_ctrl_c_inside_the_gl_binding_is_a_keyboard_interrupt(monkeypatch):
     with pytest.raises(ctypes.ArgumentError):
         env.render_camera("top")
     env.close()
+
+
+def test_the_language_probe_names_the_other_cube_in_the_same_scene():
+    """`language_probe="other"`: the same pixels and layout, the instruction names the distractor's colour, and
+    that cube is the one whose placing succeeds; "blank" gives no instruction; a task without probes refuses."""
+    import mujoco
+
+    from smolmem.sim.tasks.base import COLORS
+
+    seen = {}
+    for probe in (None, "other", "blank"):
+        env = TwinEnv(task="PickPlace", image_size=64, cameras=("top",), environment_state="layout",
+                      language_probe=probe)
+        try:
+            obs, _ = env.reset(seed=100003)
+            task = env.task_spec
+            distractor, cube = (_colour_name(env.model.geom_rgba[g, :3], COLORS)
+                                for g in (task.distractor_geom, task.cube_geom))
+            named = task.distractor_body if probe == "other" else task.cube_body
+            np.testing.assert_allclose(obs["environment_state"][:2], env.data.xpos[named][:2], atol=1e-6)
+            seen[probe] = (obs["pixels"]["top"].copy(), env.instruction, cube, distractor)
+            # success is placing the named cube: put the other one on the goal and nothing succeeds
+            other = task.cube_body if probe == "other" else task.distractor_body
+            joint = "cube_joint" if other == task.cube_body else "distractor_joint"
+            adr = env.model.joint(joint).qposadr[0]
+            env.data.qpos[adr:adr + 3] = [*task.target_xy, 0.0125]
+            mujoco.mj_forward(env.model, env.data)
+            assert not task.evaluate(env.model, env.data, np.array([0.0, 0.0, 0.3]))[0]
+        finally:
+            env.close()
+    pixels, instruction, cube, distractor = seen[None]
+    assert cube in instruction and distractor not in instruction
+    assert np.array_equal(seen["other"][0], pixels) and distractor in seen["other"][1] and cube not in seen["other"][1]
+    assert np.array_equal(seen["blank"][0], pixels) and seen["blank"][1] == ""
+    with pytest.raises(SmolMemError, match="no language probe"):
+        TwinEnv(task="CueRecall", image_size=64, cameras=("top",), language_probe="other")
+
+
+def _colour_name(rgb: np.ndarray, colours: dict) -> str:
+    return min(colours, key=lambda k: float(np.abs(np.asarray(colours[k]) - rgb).sum()))

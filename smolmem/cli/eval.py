@@ -45,6 +45,9 @@ def add_parser(sub) -> None:
                    help="SmolMem inference dtype (default: the checkpoint's; nano-cpu checkpoints say auto, which is "
                         "bfloat16 only on a CPU with native bf16: `smolmem info` shows this CPU's path)")
     p.add_argument("--bf16", action="store_true", help="the same as --dtype bfloat16")
+    p.add_argument("--language-probe", choices=("other", "blank"), default=None,
+                   help="PickPlace: does the policy read the instruction? 'other' names the distractor's colour "
+                        "instead (success: placing that cube), 'blank' gives no instruction")
     p.set_defaults(func=cmd_eval)
 
 
@@ -85,7 +88,8 @@ def cmd_eval(args) -> int:
                     device=args.device, image_size=args.image_size,
                     cameras=args.cameras.split(",") if args.cameras else None,
                     rename_map=rename, policy_overrides=_overrides(args),
-                    environment_state_noise=args.state_noise_cm / 100, layout_perception=args.perception)
+                    environment_state_noise=args.state_noise_cm / 100, layout_perception=args.perception,
+                    language_probe=args.language_probe)
     bar = tqdm(total=args.episodes, desc=f"eval {spec.task}", unit="ep")
     wins = 0
 

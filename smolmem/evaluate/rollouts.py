@@ -51,6 +51,7 @@ class EvalSpec:
     environment_state_noise: float = 0.0  # metres: a per-episode error of that state (how precise must perception be)
     layout_perception: str | None = None  # a perception model folder whose first-frame prediction is the layout
     policy_overrides: dict = field(default_factory=dict)  # e.g. {"inference_dtype": "bfloat16"}
+    language_probe: str | None = None  # PickPlace: "other" (name the distractor) or "blank" (no instruction)
 
     def seeds(self) -> list[int]:
         return list(range(self.start_seed, self.start_seed + self.episodes))
@@ -63,7 +64,8 @@ def env_config(spec: EvalSpec):
     return SmolMemEnvConfig(task=spec.task, image_size=spec.image_size or 128, cameras=list(spec.cameras or CAMERAS),
                             environment_state=spec.environment_state if spec.environment_state != "off" else None,
                             environment_state_noise=spec.environment_state_noise,
-                            layout_perception=str(spec.layout_perception) if spec.layout_perception else None)
+                            layout_perception=str(spec.layout_perception) if spec.layout_perception else None,
+                            language_probe=spec.language_probe)
 
 
 def resolve_inputs(spec: EvalSpec, policy_cfg) -> EvalSpec:

@@ -29,6 +29,8 @@ class SmolMemEnvConfig(EnvConfig):
     environment_state_noise: float = 0.0  # metres: a per-episode offset of its object and goal (x, y)
     # a `smolmem perception train` model folder: the "layout" is what it sees in the first frame, not the sim's
     layout_perception: str | None = None
+    # PickPlace: "other" names the distractor instead (success: placing that one), "blank" gives no instruction
+    language_probe: str | None = None
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
 
@@ -63,6 +65,8 @@ class SmolMemEnvConfig(EnvConfig):
                   "domain_randomization": self.domain_randomization, "environment_state": self.environment_state,
                   "environment_state_noise": self.environment_state_noise,
                   "layout_perception": self.layout_perception}
+        if self.language_probe:
+            kwargs["language_probe"] = self.language_probe
         if self.episode_length:
             kwargs["max_episode_steps"] = self.episode_length
         return kwargs

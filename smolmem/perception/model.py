@@ -250,6 +250,8 @@ class LayoutPerception(nn.Module):
             width = sum(crop.dim + 2 for crop in self.crops.values())  # each window's features and its centre
             self.yaw_head = nn.Sequential(nn.Linear(width, 128), nn.ReLU(), nn.Linear(128, 2))
         self.locator = ObjectLocator(c.locate_px, c.image_size, c.text_dim) if c.calibrated and c.locate_px else None
+        self.tool_locator = (ObjectLocator(c.locate_px, c.image_size, c.text_dim)
+                             if self.locator is not None and c.reference_uv is not None else None)
         self.register_buffer("mean", torch.tensor(c.target_mean, dtype=torch.float32), persistent=False)
         self.register_buffer("std", torch.tensor(c.target_std, dtype=torch.float32), persistent=False)
 
@@ -267,7 +269,7 @@ class LayoutPerception(nn.Module):
         sit where keypoint 0 peaks, or at `crop_centres` (B, 2 per camera; NaN rows: the peak). `references` (B, 2):
         where the calibration puts the tool in each image (training frames; default: `reference_uv`)."""
         text = self.encode_text(token_ids, lengths)
-        points, maps, seen, located = [], {}, [], None
+        points, maps, seen, located, tool = [], {}, [], None, None
         geometric = self.config.calibrated["camera"] if self.config.calibrated else None
         for cam in self.config.cameras:
             image = images[cam] * 2 - 1
@@ -282,21 +284,24 @@ class LayoutPerception(nn.Module):
                     seen += [self.crops[cam](image, centre), centre]
                 if cam == geometric and self.locator is not None:
                     located = self.locator(image, centre, text)
+                if cam == geometric and self.tool_locator is not None:
+                    tool = self.tool_locator(image, peak_point(maps[cam][:, 2].detach()), text)
         out = self.head(torch.cat([*points, text], dim=-1))
         if self.crops:
             yaw = TARGET_NAMES.index("object.sin4yaw")
             out = torch.cat([out[:, :yaw], self.yaw_head(torch.cat(seen, dim=-1)), out[:, yaw + 2:]], dim=-1)
         if self.config.calibrated:
-            out = self._place_by_geometry(out, maps[geometric], located, references)
+            out = self._place_by_geometry(out, maps[geometric], located, references, tool)
         return (out, maps) if return_maps else out
 
-    def camera_offset(self, maps: Tensor, references: Tensor | None = None) -> Tensor:
-        """(B, 2) how far from where the calibration puts it the arm's tool appears (keypoint 2 of the calibrated
-        camera's score maps `maps`), in [-1, 1] image units; zero where that is implausibly far, or unknown."""
+    def camera_offset(self, maps: Tensor, references: Tensor | None = None, tool: Tensor | None = None) -> Tensor:
+        """(B, 2) how far from where the calibration puts it the arm's tool appears (`tool`, where the locator found
+        it, or keypoint 2 of the calibrated camera's score maps `maps`), in [-1, 1] image units; zero where that is
+        implausibly far, or unknown."""
         if references is None:
             references = torch.tensor(self.config.reference_uv, dtype=maps.dtype, device=maps.device).expand(
                 len(maps), 2)
-        offset = peak_point(maps[:, 2]) - references
+        offset = (peak_point(maps[:, 2]) if tool is None else tool) - references
         far = offset.abs().amax(-1) * self.config.image_size / 2 > self.config.max_reference_px
         return torch.where((far | torch.isnan(offset).any(-1))[:, None], torch.zeros_like(offset), offset)
 
@@ -311,13 +316,13 @@ class LayoutPerception(nn.Module):
         return xy - self.config.object_ahead * torch.stack([torch.cos(yaw), torch.sin(yaw)], dim=-1)
 
     def _place_by_geometry(self, out: Tensor, maps: Tensor, located: Tensor | None = None,
-                           references: Tensor | None = None) -> Tensor:
+                           references: Tensor | None = None, tool: Tensor | None = None) -> Tensor:
         """Normalised outputs with the object's and the goal's (x, y) from the calibrated camera's keypoints (the
         object's: where the locator found it, when there is one), moved by the camera's offset the arm shows."""
         cam = self.config.calibrated
         uv = [peak_point(maps[:, 0]) if located is None else located, peak_point(maps[:, 1])]
         if self.config.reference_uv is not None:
-            offset = self.camera_offset(maps, references)
+            offset = self.camera_offset(maps, references, tool)
             uv = [point - offset for point in uv]
         where = [ray_plane_xy(uv[k], cam, self.config.plane_z[k]) for k in (0, 1)]
         where[0] = self.object_to_grasp(where[0], out)

@@ -37,7 +37,7 @@ class TwinEnv(gym.Env):
                  cameras: tuple[str, ...] | list[str] = CAMERAS, domain_randomization: bool = True,
                  render_mode: str = "rgb_array", max_episode_steps: int | None = None,
                  environment_state: str | None = None, environment_state_noise: float = 0.0,
-                 layout_perception: str | None = None, **task_kwargs):
+                 layout_perception: str | None = None, language_probe: str | None = None, **task_kwargs):
         if task not in TASKS:
             raise SmolMemError(f"unknown task '{task}': choose one of {', '.join(TASKS)}")
         if image_size not in IMAGE_SIZES:
@@ -48,6 +48,11 @@ class TwinEnv(gym.Env):
         self.arm = get_arm(robot)
         self.task_spec: Task = TASKS[task](**task_kwargs)
         self.task_name = task
+        if language_probe is not None and language_probe not in self.task_spec.language_probes:
+            raise SmolMemError(f"task {task} has no language probe {language_probe!r}"
+                               + (f": choose one of {self.task_spec.language_probes}" if self.task_spec.language_probes
+                                  else " (it has none)"))
+        self.language_probe = language_probe
         self.image_size = image_size
         self.camera_names = tuple(cameras)
         self.render_mode = render_mode
@@ -121,7 +126,9 @@ class TwinEnv(gym.Env):
         self.data.ctrl[:] = self.rest_q
         self.randomizer.apply(np.random.default_rng(appearance_seq))
         self.episode = self.task_spec.reset(self.model, self.data, np.random.default_rng(layout_seq),
-                                       np.random.default_rng(cue_seq), options or {})
+                                       np.random.default_rng(cue_seq),
+                                       {**(options or {}), **({"language_probe": self.language_probe}
+                                                              if self.language_probe else {})})
         self.instruction = self.episode.instruction
         self.step_count = 0
         if self.environment_state_noise:

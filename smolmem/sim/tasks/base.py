@@ -48,6 +48,9 @@ class Task(abc.ABC):
 
     name: str = ""
     max_steps: int = 200
+    # instructions this task can give in place of its own, to test that a policy reads them (TwinEnv's
+    # `language_probe`, passed to `reset` as options["language_probe"])
+    language_probes: tuple[str, ...] = ()
 
     @abc.abstractmethod
     def build(self, spec: mujoco.MjSpec) -> None:

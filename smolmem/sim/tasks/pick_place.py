@@ -28,6 +28,9 @@ _PAD_TEMPLATES = ("put the {c} cube on the {t} target", "place the {c} block on 
 class PickPlace(Task):
     name = "PickPlace"
     max_steps = 220
+    # "other": the same scene, the instruction names the distractor's colour, and success is placing that cube;
+    # "blank": no instruction at all (success: the usual cube, which nothing names)
+    language_probes = ("other", "blank")
 
     def __init__(self, distractor: bool = True):
         self.distractor = distractor
@@ -46,6 +49,8 @@ class PickPlace(Task):
         self.bowl_geoms = body_geoms(model, "bowl")
         self.pad_geom = model.geom("pad_geom").id
         self.cube_body = model.body("cube").id
+        self.distractor_body = model.body("distractor").id
+        self.named_body = self.cube_body
 
     def reset(self, model, data, rng, cue_rng, options) -> EpisodeState:
         names = list(COLORS)
@@ -65,7 +70,12 @@ class PickPlace(Task):
             model.geom_rgba[g, :3] = COLORS[target_c]
         model.geom_rgba[self.pad_geom, :3] = COLORS[target_c]
         templates = _BOWL_TEMPLATES if use_bowl else _PAD_TEMPLATES
-        instruction = templates[int(rng.integers(len(templates)))].format(c=cube_c, t=target_c)
+        probe = options.get("language_probe")
+        named = distractor_c if probe == "other" and self.distractor else cube_c
+        instruction = templates[int(rng.integers(len(templates)))].format(c=named, t=target_c)
+        if probe == "blank":
+            instruction = ""
+        self.named_body = self.distractor_body if named != cube_c else self.cube_body
         self.target_xy = np.asarray(target_xy)
         self.use_bowl = use_bowl
         return EpisodeState(instruction=instruction, extras={
@@ -74,13 +84,14 @@ class PickPlace(Task):
         })
 
     def environment_state(self, model, data) -> np.ndarray:
-        """The named cube (not the distractor) and the bowl's or target's centre."""
-        return np.array([*body_state(data, self.cube_body), *self.target_xy], dtype=np.float32)
+        """The named cube (not the distractor, unless a language probe named it) and the bowl's or target's centre."""
+        return np.array([*body_state(data, self.named_body), *self.target_xy], dtype=np.float32)
 
     def evaluate(self, model, data, tcp) -> tuple[bool, bool]:
-        cube = data.xpos[self.cube_body]
+        body = self.named_body
+        cube = data.xpos[body]
         in_target = np.linalg.norm(cube[:2] - self.target_xy) < (0.035 if self.use_bowl else 0.03)
-        resting = cube[2] < 0.03 and np.linalg.norm(data.cvel[self.cube_body][3:]) < 0.05
+        resting = cube[2] < 0.03 and np.linalg.norm(data.cvel[body][3:]) < 0.05
         released = tcp[2] - cube[2] > 0.02  # the gripper has let go and moved up
         fell = cube[2] < -0.05
         return bool(in_target and resting and released), bool(fell)
