@@ -265,9 +265,10 @@ class LayoutPerception(nn.Module):
                 crop_centres: dict[str, Tensor] | None = None,
                 references: Tensor | None = None) -> Tensor | tuple[Tensor, dict[str, Tensor]]:
         """Normalised targets (B, 7) from float images (B, 3, H, W) in [0, 1]; with `return_maps`, also each
-        camera's keypoint score maps (keypoint 0 is trained onto the object, 1 onto the goal). The yaw windows
-        sit where keypoint 0 peaks, or at `crop_centres` (B, 2 per camera; NaN rows: the peak). `references` (B, 2):
-        where the calibration puts the tool in each image (training frames; default: `reference_uv`)."""
+        camera's keypoint score maps (keypoint 0 is trained onto the object, 1 onto the goal, 2 onto the arm's tool
+        when the perception corrects its calibration by it). The yaw windows sit where keypoint 0 peaks, or at
+        `crop_centres` (B, 2 per camera; NaN rows: the peak). `references` (B, 2): where the calibration puts the
+        tool in each image (training frames; default: `reference_uv`)."""
         text = self.encode_text(token_ids, lengths)
         points, maps, seen, located, tool = [], {}, [], None, None
         geometric = self.config.calibrated["camera"] if self.config.calibrated else None
