@@ -166,6 +166,12 @@ def test_cli_reports_bad_arguments_in_one_line(tmp_path):
     proc = subprocess.run([str(BIN / "smolmem"), "perception", "train", "--task", "Stack", "--output", str(tmp_path)],
                           capture_output=True, text=True)
     assert proc.returncode == 2 and "unknown task 'Stack'" in proc.stderr and "Traceback" not in proc.stderr
+    for flag, value, message in (("--relocate", "1.5", "share of the images"), ("--locate-px", "4", "8 to 64")):
+        proc = subprocess.run([str(BIN / "smolmem"), "perception", "train", "--dataset-root", str(tmp_path),
+                               "--calibrated", flag, value, "--output", str(tmp_path / "out")],
+                              capture_output=True, text=True)
+        assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+        assert not (tmp_path / "out").exists()
 
 
 def test_labels_project_onto_the_named_cube_and_the_heatmap_loss_rewards_finding_it():
