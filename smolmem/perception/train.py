@@ -92,9 +92,9 @@ class PerceptionTrainSpec:
     find_object: bool = False
     # With calibrated cameras: keypoint 2 finds the arm's tool, whose image point the calibration predicts from the
     # joints, and the object's and goal's points are moved by how far off it appears (a camera knocked out of its
-    # calibrated pose, or the twin's randomised one); None: off
+    # calibrated pose, or the twin's randomised one); False: off
     arm_reference: bool = False
-    relocate_patch_px: int = 13
+    relocate_patch_px: int = 13  # side of the patches `relocate` swaps
 
     @property
     def from_recording(self) -> bool:
@@ -329,8 +329,8 @@ def relocate_object(model: LayoutPerception, images: dict[str, torch.Tensor], po
                     region: tuple[int, int, int, int], rng: np.random.Generator):
     """Swap the object's patch of the calibrated camera's image with one elsewhere in `region`, clear of the goal,
     for `share` of the samples; the object's keypoint target and yaw-window centre move with it and its (x, y)
-    target goes to where the new point's ray meets the object's plane. The table is plain, so the swapped-out
-    patch is mostly table: the object has moved and nothing else has."""
+    target goes to where the new point's ray meets the object's plane. The patch swapped in is mostly table (a
+    seam shows on a checkered one, at both spots): the object has moved and nothing else has."""
     from smolmem.perception.model import TARGET_NAMES, ray_plane_xy
 
     cfg = model.config
