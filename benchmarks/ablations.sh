@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The ablation columns and the Conveyor row of docs/results.md, with the demo's preset, steps and seeds:
+# The ablation columns and the Conveyor row (docs/results.md, "Memory and its ablations"), with the demo's preset, steps and seeds:
 #
 #   benchmarks/ablations.sh outputs/demo/<date> [VARIANTS] [CONVEYOR_VARIANTS]
 #       VARIANTS           trained on the demo's dataset, evaluated on CueRecall and PickPlace
@@ -11,7 +11,7 @@
 # smolmem / memory_off: as the demo trains them; smolmem_wm: memory + world model (stage 1, 100 steps, then
 # frozen); fifo / add: smolmem with FIFO consolidation / additive fusion; act: LeRobot's ACT.
 # Finished runs and evaluations are kept, so re-running continues. Training times go to $OUT/results.json;
-# at the end docs/results.md is regenerated from the demo's and these evaluations.
+# at the end $OUT/results.md is generated from the demo's and these evaluations.
 set -euo pipefail
 DEMO=${1:?a finished smolmem demo folder}
 VARIANTS=${2-"smolmem_wm fifo add act"}
@@ -27,7 +27,7 @@ EVAL_EPISODES=$(plan eval_episodes)
 EPISODES=$("$BIN/python" -c "import json;p=json.load(open('$DEMO/demo_state.json'))['plan'];print(p.get('episodes_per_task') or p['episodes']['PickPlace'])")
 BATCH=$(plan batch_size)
 GROUP=$(plan group_size)
-PRESET=$("$BIN/python" -c "from smolmem.training.presets import PRESETS; print(' '.join(PRESETS['nano-cpu']))")
+PRESET=$("$BIN/python" -c "from smolmem.training.presets import PRESETS; print(' '.join(PRESETS['nano-cpu'].args()))")
 SMOL="--policy.type=smolmem $PRESET --policy.device=cpu --policy.push_to_hub=false --steps=$STEPS --save_freq=$STEPS \
 --log_freq=25 --policy.scheduler_warmup_steps=$((STEPS / 30)) --policy.scheduler_decay_steps=$STEPS"
 mkdir -p "$OUT"
@@ -88,5 +88,5 @@ if [ -n "$CONVEYOR_VARIANTS" ]; then
     train_and_eval "Conveyor $v" "$v" smolmem/demo_conveyor "$CONV/dataset" "$CONV" Conveyor
   done
 fi
-"$BIN/smolmem" results "$DEMO/eval" "$DEMO/results.json" "$OUT" --out docs/results.md \
+"$BIN/smolmem" results "$DEMO/eval" "$DEMO/results.json" "$OUT" --out "$OUT/results.md" \
     --variants "smolmem,memory_off,smolmem_wm,fifo,add,act"

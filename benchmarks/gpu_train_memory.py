@@ -156,7 +156,7 @@ def main() -> None:
                                                               "[_estimate].json)")
     args = p.parse_args()
     # the recipe's preset first (so this measures what recipes/smolvlm2_gpu.sh trains), then --set
-    preset = [a.removeprefix("--policy.") for a in PRESETS["smolvlm2-gpu"] if a.startswith("--policy.")]
+    preset = [a.removeprefix("--policy.") for a in PRESETS["smolvlm2-gpu"].args() if a.startswith("--policy.")]
     args.set = {k: v for k, v in map(_parse_field, preset + args.set) if k not in ("backbone", "image_size")}
     if not Path(args.vlm_arch).is_dir() and "/" not in args.vlm_arch:
         sys.exit(f"no SmolVLM2 architecture folder at {args.vlm_arch} (pass --vlm-arch DIR or a Hub id)")

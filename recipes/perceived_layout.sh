@@ -4,7 +4,7 @@
 # CNN trained on the twin's own renders, labelled by the simulator; docs/twins.md).
 #
 #   recipes/perceived_layout.sh so101 PickPlace
-#   recipes/perceived_layout.sh so101 PickPlace   # 8000 layouts, 3000 steps: the run in docs/results.md
+#   recipes/perceived_layout.sh so101 PickPlace   # 8000 layouts, 3000 steps: the run in notes/results-history.md
 #
 # It reuses the upper-bound run's folder (same OUT) when that has run, so both numbers come from one checkpoint:
 # eval/ (told the sim's layout) and eval_perceived/ (told what the perception sees in the first frame).

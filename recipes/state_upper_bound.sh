@@ -5,10 +5,10 @@
 # on held-out seeds (smolmem eval gives the twin's state to a checkpoint that reads it).
 #
 #   recipes/state_upper_bound.sh so101 PickPlace
-#   EPISODES=125 STEPS=3000 recipes/state_upper_bound.sh so101 PickPlace    # the run in docs/results.md
+#   EPISODES=125 STEPS=3000 recipes/state_upper_bound.sh so101 PickPlace    # the run in notes/results-history.md
 #
 # Not a policy for a real arm (it has no such key): it tells how much of a task's failure is perception. PickPlace,
-# 125 demonstrations, 3000 steps: 96/100 told (docs/results.md, "The jaw heading"). On a 2-core CPU a batch-32 step takes
+# 125 demonstrations, 3000 steps: 96/100 told (notes/results-history.md, "The jaw heading"). On a 2-core CPU a batch-32 step takes
 # ~0.25 s, so 3000 steps take ~13 min after a ~5 min prefill; recording 125 episodes takes ~4 min.
 set -euo pipefail
 ROBOT=${1:?robot: so101 or so100}
@@ -16,7 +16,7 @@ TASK=${2:?task: PickPlace, CueRecall or Conveyor}
 EPISODES=${EPISODES:-125}
 STEPS=${STEPS:-3000}
 EVAL_EPISODES=${EVAL_EPISODES:-30}
-N_ACTION_STEPS=${N_ACTION_STEPS:-50}  # PickPlace: executing the whole chunk grasps more often than 25 (docs/results.md)
+N_ACTION_STEPS=${N_ACTION_STEPS:-50}  # PickPlace: executing the whole chunk grasps more often than 25 (notes/results-history.md)
 OUT=${OUT:-outputs/recipes/${ROBOT}_${TASK}_state}
 BIN=${BIN:-.venv/bin}
 NAME=local/${ROBOT}_$(echo "$TASK" | tr '[:upper:]' '[:lower:]')_state

@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import os
+import sys
+from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 import pytest  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).parent / "helpers"))  # policy_batches, cpu_reports
 
 
 @pytest.fixture(scope="session")

@@ -1,12 +1,14 @@
 """Which smolmem packages may import which (every import, lazy ones inside functions included)."""
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent / "smolmem"
-SHARED = {"errors", "paths", "numerics"}
+SHARED = {"errors", "paths", "numerics", "schema", "console"}
 
 
 def imports_of(package: str) -> dict[str, set[str]]:
@@ -63,14 +65,37 @@ def test_the_twin_does_not_import_policies_or_training():
     assert offenders("sim", {"policy", "training", "evaluate", "curate", "servo"}) == {}
 
 
-@pytest.mark.xfail(strict=True, reason="issue 22: policy/env_state_noise.py and perceived_layout.py still import sim")
 def test_policy_never_imports_the_simulator():
     assert offenders("policy", {"sim"}) == {}
 
 
-@pytest.mark.xfail(strict=True, reason="issue 22: sim/env.py still loads the layout perception")
 def test_the_simulator_never_imports_perception():
+    """A perception's view of the layout wraps the twin from outside (perception/twin.py)."""
     assert offenders("sim", {"perception"}) == {}
+
+
+def test_the_schema_is_the_ground_floor():
+    """The names every layer shares import nothing of smolmem's, so anything may import them."""
+    for module in ("schema.py", "errors.py"):
+        tree = ast.parse((ROOT / module).read_text())
+        names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+        names += [n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module]
+        assert not [n for n in names if n.startswith("smolmem")], module
+
+
+def test_the_check_sees_a_lazy_import(tmp_path, monkeypatch):
+    (tmp_path / "policy").mkdir()
+    (tmp_path / "policy" / "x.py").write_text("def f():\n    from smolmem.sim.env import TwinEnv\n    return TwinEnv\n")
+    monkeypatch.setattr(sys.modules[__name__], "ROOT", tmp_path)
+    assert offenders("policy", {"sim"}) == {"policy/x.py": {"sim"}}
+
+
+def test_loading_a_policy_loads_no_simulator():
+    """What a robot-side process imports to run a checkpoint: no MuJoCo twin comes with it."""
+    code = ("import sys, smolmem.policy.modeling_smolmem, smolmem.policy.processor_smolmem; "
+            "print(sorted(m for m in sys.modules if m.startswith(('smolmem.sim', 'mujoco'))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "[]", out
 
 
 def test_files_are_written_whole_through_one_helper():

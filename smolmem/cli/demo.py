@@ -23,11 +23,11 @@ def add_parser(sub) -> None:
                    help="scale data, training and evaluation to about this many minutes (default plan: ~25)")
     p.add_argument("--steps", type=int, default=None,
                    help="training steps of the memory-on and memory-off policies, keeping the default data "
-                        "(default 800, or 1300 with --no-perceived; docs/results.md has other step counts)")
+                        "(default 800, or 1300 with --no-perceived; notes/results-history.md has other step counts)")
     p.add_argument("--perceived", action=argparse.BooleanOptionalAction, default=True,
                    help="PickPlace on pixels through the layout perception (default). --no-perceived: the "
                         "memory-on and memory-off policies learn PickPlace from the images beside CueRecall "
-                        "instead, and get 0%% on it (docs/results.md)")
+                        "instead, and get 0%% on it (notes/results-history.md)")
     p.add_argument("--world-model", action="store_true",
                    help="also train the world model and use its imagination (~60%% slower policy steps on a CPU)")
     p.set_defaults(func=cmd_demo)

@@ -52,15 +52,18 @@ def add_parser(sub) -> None:
 
 
 def task_id(task: str, robot: str) -> str:
+    from smolmem.schema import GYM_NAMESPACE, ROBOTS
+    from smolmem.schema import task_id as schema_task_id
     from smolmem.sim.tasks import TASKS
 
     if task.endswith("-v0"):
-        return task.removeprefix("smolmem/")
+        return task.removeprefix(f"{GYM_NAMESPACE}/")
     if task not in TASKS:
-        raise SmolMemError(f"unknown task {task!r}: choose one of {sorted(TASKS)} (or a full id like SO101{task}-v0)")
-    if robot.lower() not in ("so101", "so100"):
-        raise SmolMemError(f"unknown robot {robot!r}: choose so101 or so100")
-    return f"{robot.upper()}{task}-v0"
+        raise SmolMemError(f"unknown task {task!r}: choose one of {sorted(TASKS)} (or a full id like "
+                           f"{schema_task_id(ROBOTS[0], task)})")
+    if robot.upper() not in ROBOTS:
+        raise SmolMemError(f"unknown robot {robot!r}: choose {' or '.join(r.lower() for r in ROBOTS)}")
+    return schema_task_id(robot, task)
 
 
 def _overrides(args) -> dict:

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
+import signal
 import sys
+import threading
 
 from smolmem.cli import curate, demo, hw, info, perception, results, serve, sim, train
 from smolmem.cli import eval as eval_cli
+from smolmem.console import quiet_libraries
 from smolmem.errors import SmolMemError
 
 
@@ -32,23 +34,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _quiet_libraries() -> None:
-    """FFmpeg and SVT-AV1 print encoder statistics for every video and `datasets` a bar per episode write;
-    keep errors and smolmem's own progress bars."""
-    os.environ.setdefault("SVT_LOG", "1")
-    try:
-        import av.logging
+def _stop(_signum, _frame) -> None:
+    raise KeyboardInterrupt
 
-        import datasets
 
-        av.logging.set_level(av.logging.ERROR)
-        datasets.disable_progress_bars()
-        import transformers
-
-        transformers.utils.logging.set_verbosity_error()  # loading bars and argument-style notices
-        transformers.utils.logging.disable_progress_bar()
-    except ImportError:
-        pass
+def honour_stop_signals() -> None:
+    """Ctrl-C, `kill -INT` and `kill` (SIGTERM) stop every command the same way: finished work is kept and the
+    same command resumes. A shell that starts a command in the background ignores SIGINT for it, and Python
+    then leaves it ignored, so `kill -INT` did nothing; commands that stop otherwise set their own handlers."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, _stop)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -59,10 +55,11 @@ def main(argv: list[str] | None = None) -> int:
     args.extra = extra
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(message)s")
     if not args.verbose:
-        _quiet_libraries()
+        quiet_libraries()
     from smolmem.numerics.allocator import keep_freed_memory
 
     keep_freed_memory()  # the in-process stages (perception training, evaluation) allocate the same way
+    honour_stop_signals()
     try:
         return int(args.func(args) or 0)
     except SmolMemError as err:

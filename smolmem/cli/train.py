@@ -9,6 +9,7 @@ from pathlib import Path
 
 from smolmem.errors import SmolMemError
 from smolmem.training.lerobot_runs import run_lerobot_train
+from smolmem.training.policy_args import policy_args, train_args
 from smolmem.training.presets import PRESETS, preset_args
 
 
@@ -38,17 +39,19 @@ def cmd_train(args) -> int:
     out = args.output_dir
     if out.exists() and any(out.iterdir()):
         raise SmolMemError(f"{out} is not empty: choose a new --output-dir (lerobot-train will not overwrite a run)")
-    backbone = [] if args.preset else [f"--policy.backbone={args.backbone}"]
-    common = [f"--dataset.repo_id={args.repo_id}", "--policy.type=smolmem", *backbone, f"--policy.device={args.device}",
-              "--policy.push_to_hub=false", *preset_args(args.preset), *args.lerobot_args]
+    backbone = {} if args.preset else {"backbone": args.backbone}
+    common = [f"--dataset.repo_id={args.repo_id}", "--policy.type=smolmem",
+              *policy_args(**backbone, device=args.device, push_to_hub=False), *preset_args(args.preset),
+              *args.lerobot_args]
     if args.root:
         common.append(f"--dataset.root={args.root}")
     wm_path = None
     if args.world_model_steps > 0:
-        wm_path = run_lerobot_train([*common, "--policy.training_stage=world_model", f"--steps={args.world_model_steps}",
-                                     f"--save_freq={args.world_model_steps}"], out / "world_model", say=_say)
-    stage2 = [*common, "--policy.training_stage=policy", f"--steps={args.steps}", f"--save_freq={args.steps}"]
-    stage2.append(f"--policy.world_model_path={wm_path}" if wm_path else "--policy.use_world_model=false")
+        wm_path = run_lerobot_train([*common, *policy_args(training_stage="world_model"),
+                                     *train_args(steps=args.world_model_steps, save_freq=args.world_model_steps)],
+                                    out / "world_model", say=_say)
+    stage2 = [*common, *policy_args(training_stage="policy"), *train_args(steps=args.steps, save_freq=args.steps),
+              *(policy_args(world_model_path=str(wm_path)) if wm_path else policy_args(use_world_model=False))]
     policy = run_lerobot_train(stage2, out / "policy", say=_say)
     print(f"policy: {policy}")
     return 0

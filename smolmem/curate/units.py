@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from smolmem.errors import SmolMemError
+from smolmem.schema import motor_of
 
 logger = logging.getLogger(__name__)
 
@@ -159,7 +160,7 @@ def convert_values(values: np.ndarray, names: list[str], calibration: dict[str, 
     them with that convention (the gripper is left as it is)."""
     out = values.astype(np.float64).copy()
     for j in body_joints(names):
-        motor = str(names[j]).removesuffix(".pos")
+        motor = motor_of(names[j])
         if motor not in calibration:
             raise SmolMemError(f"the calibration file has no motor '{motor}' (it has {', '.join(calibration)}): "
                                "use the calibration of the arm that recorded this dataset")

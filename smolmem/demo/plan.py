@@ -16,7 +16,8 @@ from smolmem.errors import SmolMemError
 from smolmem.numerics import BF16, CpuReport, choose_path
 
 PERCEIVED = "perceived"  # the variant name of the PickPlace policy that reads the perceived layout
-VARIANTS = {"smolmem": ["--policy.use_memory=true"], "memory_off": ["--policy.use_memory=false"]}
+# each variant's SmolMemConfig settings (the demo's controls differ in these alone)
+VARIANTS: dict[str, dict[str, object]] = {"smolmem": {"use_memory": True}, "memory_off": {"use_memory": False}}
 FRAMES_PER_EPISODE = {"CueRecall": 114, "PickPlace": 141}
 
 
@@ -72,15 +73,15 @@ class DemoPlan:
 
     output: Path
     # The tasks the memory-on and memory-off policies train and are evaluated on. PickPlace joins them only
-    # without `perceived`: from the images alone it stays at 0% in every run (docs/results.md).
+    # without `perceived`: from the images alone it stays at 0% in every run (notes/results-history.md).
     tasks: tuple[str, ...] = ("CueRecall",)
     # CueRecall gets three times PickPlace's demonstrations, recorded cue-cycled: each layout once per spot
     # (25 layouts x K=3 cues), so that only the cue tells the target. With 30 layouts drawn at random the
-    # policy fits them by memorising layouts, and memory on and off both stay near chance (docs/results.md).
+    # policy fits them by memorising layouts, and memory on and off both stay near chance (notes/results-history.md).
     episodes: dict[str, int] = field(default_factory=lambda: {"CueRecall": 75, "PickPlace": 25})
     cue_cycle: bool = True
     # CueRecall alone: 800 steps show it about as many CueRecall samples as 1100 beside PickPlace's 30% of the
-    # frames; 1000 got 90 of 100 held-out seeds (docs/results.md)
+    # frames; 1000 got 90 of 100 held-out seeds (notes/results-history.md)
     steps: int = 800
     # The world model's imagination made policy training ~60% slower on a 2-core CPU (Conveyor: 13.4 against
     # 8.5 min, measured before its tokens were cached with the prefix), which does not fit the default 25
@@ -109,7 +110,7 @@ class DemoPlan:
     perceived_prefix_every: int = 2  # the prefill encodes every other frame; the one between reuses it (33 ms)
     perception_layouts: int = 4000
     # 1000 steps: 0.73 cm and 4.8 deg, the policy 76/100 on pixels; 1400 gave 0.62 cm, 4.9 deg and 78/100 but
-    # took the demo to 25:22 in a slow hour (docs/results.md)
+    # took the demo to 25:22 in a slow hour (notes/results-history.md)
     perception_steps: int = 1000
     perception_batch_size: int = 32
 

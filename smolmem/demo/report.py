@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from smolmem.demo.layout import TRAIN_PREFIX, WORLD_MODEL, RunLayout, eval_of
 from smolmem.evaluate.plots import plot_losses, plot_success
 from smolmem.numerics import choose_path
 from smolmem.paths import write_atomic
@@ -18,21 +19,29 @@ def hardware() -> str:
     return f"{path.cpu.model}, {path.cpu.cores} cores ({path.cpu.isa}), {path.dtype} numeric path, no GPU used"
 
 
-def collect_results(out: Path, state: dict) -> dict:
+def loss_curves(out: Path, state: dict) -> dict[str, list[tuple[int, float]]]:
+    """Each finished training run's loss curve, read once from its log's progress lines."""
+    layout = RunLayout(Path(out))
+    return {name.removeprefix(TRAIN_PREFIX): read_loss_curve(layout.train_log(name.removeprefix(TRAIN_PREFIX)))
+            for name in state.get("stages", {}) if name.startswith(TRAIN_PREFIX) or name == WORLD_MODEL}
+
+
+def collect_results(out: Path, state: dict, curves: dict[str, list[tuple[int, float]]] | None = None) -> dict:
+    curves = loss_curves(out, state) if curves is None else curves
     stages = state.get("stages", {})
     rows = []
     for name, info in stages.items():
-        if not name.startswith("eval_"):
+        evaluated = eval_of(name, info)
+        if evaluated is None:
             continue
-        _, rest = name.split("_", 1)
-        variant, task = rest.rsplit("_", 1)
+        variant, task = evaluated
         rows.append({"task": task, "variant": variant, "n": info["n"], "successes": info["successes"],
                      "pc_success": info["pc_success"], "ci95": info["ci95"], "mean_gate": info.get("mean_gate"),
                      "eval_s": info["seconds"]})
-    training = {k.removeprefix("train_"): v for k, v in stages.items() if k.startswith("train_") or k == "world_model"}
+    training = {k.removeprefix(TRAIN_PREFIX): v for k, v in stages.items() if k.startswith(TRAIN_PREFIX) or k == WORLD_MODEL}
     perception = stages.get("perception")
     for variant, info in training.items():
-        curve = read_loss_curve(out / "train" / f"{variant}.log")
+        curve = curves.get(variant)
         info["final_loss"] = curve[-1][1] if curve else None
     return {"rows": rows, "training": training, "record": stages.get("record", {}),
             "record_perceived": stages.get("record_perceived"), "perception": perception, "hardware": hardware(),
@@ -83,18 +92,19 @@ def demonstrations(plan) -> str:
 
 def write_report(out: Path, state: dict, plan) -> Path:
     out = Path(out)
-    results = collect_results(out, state)
+    layout = RunLayout(out)
+    curves = loss_curves(out, state)
+    results = collect_results(out, state, curves)
     results["goals"] = goals(results)
     results["plan"] = state.get("plan", {})
-    plots = out / "plots"
+    plots = layout.plots
     plot_success(results["rows"], plots / "success.png", chance=results["chance"])
-    curves = {v: read_loss_curve(out / "train" / f"{v}.log") for v in results["training"]}
     plot_losses({v: c for v, c in curves.items() if c}, plots / "loss.png")
     videos = [v for variant, task in plan.runs()  # SmolMem's rollouts first
-              for v in sorted((out / "eval" / variant / task / "videos").glob("*.mp4"))]
-    rollout = concat_videos(videos, out / "rollouts.mp4")
-    rrds = sorted((out / "eval").glob("*/*/rerun/*.rrd"))
-    write_atomic(out / "results.json", json.dumps(results, indent=2))
+              for v in sorted((layout.eval_dir(variant, task) / "videos").glob("*.mp4"))]
+    rollout = concat_videos(videos, layout.rollouts)
+    rrds = sorted(layout.eval_root.glob("*/*/rerun/*.rrd"))
+    write_atomic(layout.results, json.dumps(results, indent=2))
 
     lines = ["# smolmem demo report", "",
              f"Hardware: {results['hardware']}. Plan: {demonstrations(plan)}, "
@@ -131,10 +141,10 @@ def write_report(out: Path, state: dict, plan) -> Path:
                      f"{info['seconds'] / 60:.1f} | {loss} |")
     rec = results["record"]
     lines += ["", "## Files", "",
-              f"- dataset (LeRobotDataset v3): `{out / 'dataset'}` — {rec.get('episodes')} episodes, "
+              f"- dataset (LeRobotDataset v3): `{layout.dataset}` — {rec.get('episodes')} episodes, "
               f"{rec.get('frames')} frames",
               *([f"- PickPlace dataset told the layout (`observation.environment_state`): "
-                 f"`{out / 'dataset_pick_place'}` — {results['record_perceived'].get('episodes')} episodes"]
+                 f"`{layout.dataset_pick_place}` — {results['record_perceived'].get('episodes')} episodes"]
                 if results.get("record_perceived") else []),
               *([f"- layout perception: `{results['perception']['model']}` (load with `LayoutPerception.load`)"]
                 if results.get("perception") else []),
@@ -145,4 +155,4 @@ def write_report(out: Path, state: dict, plan) -> Path:
               *[f"- Rerun recording: `{p.relative_to(out)}` (open with `rerun {p.relative_to(out)}`)" for p in rrds],
               "- numbers: `results.json` (this table is generated from it)", "",
               "![success](plots/success.png) ![loss](plots/loss.png)", ""]
-    return write_atomic(out / "report.md", "\n".join(lines))
+    return write_atomic(layout.report, "\n".join(lines))

@@ -1,7 +1,10 @@
-"""Generates the results table (tasks x variants, with 95% CIs) from `smolmem eval` and demo JSON files.
+"""Generates results tables for Markdown pages from stored JSON, so that no number on a page is typed by hand.
 
-The table goes between `<!-- results:begin -->` and `<!-- results:end -->` of a Markdown file
-(docs/results.md); the text around the markers is the authors' and is kept as it is.
+Two tables: tasks x variants (with 95% CIs) from a user's `smolmem eval` and demo folders, between
+`<!-- results:begin -->` and `<!-- results:end -->`; and the project's headline, between
+`<!-- headline:begin -->` and `<!-- headline:end -->` of docs/results.md, whose rows
+(benchmarks/results/headline.json) each point at one row of a stored result file. The text around the
+markers is the authors' and is kept as it is.
 """
 
 from __future__ import annotations
@@ -12,19 +15,15 @@ from pathlib import Path
 from smolmem.evaluate.rollouts import checkpoint_name
 from smolmem.evaluate.stats import success_summary
 from smolmem.paths import write_atomic
+from smolmem.schema import parse_task_id
 
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
+HEADLINE_BEGIN, HEADLINE_END = "<!-- headline:begin -->", "<!-- headline:end -->"
+BLOCK_TITLES = {"test": "Test blocks (seeds no setting was chosen on; each touched once, to report)",
+                "validation": "Validation blocks (the seeds settings were chosen on: optimistic)"}
 TASK_ORDER = ("PickPlace", "CueRecall", "Conveyor")
 
 
-def _short_task(task: str) -> str:
-    name = task.removeprefix("smolmem/").removesuffix("-v0")
-    return name[5:] if name[:5] in ("SO101", "SO100") else name
-
-
-def _robot(task: str) -> str:
-    name = task.removeprefix("smolmem/")
-    return name[:5] if name[:5] in ("SO101", "SO100") else ""
 
 
 def load_rows(paths: list[Path]) -> tuple[list[dict], dict]:
@@ -38,7 +37,8 @@ def load_rows(paths: list[Path]) -> tuple[list[dict], dict]:
         if "per_episode" in data and "task" in data:  # smolmem eval
             variant = data.get("spec", {}).get("label") or checkpoint_name(data["policy"])
             s = success_summary([e["success"] for e in data["per_episode"]])
-            rows.append({"task": _short_task(data["task"]), "robot": _robot(data["task"]), "variant": variant,
+            robot, task = parse_task_id(data["task"])
+            rows.append({"task": task, "robot": robot, "variant": variant,
                          "seeds": data.get("seeds"), **s})
         elif "rows" in data and "training" in data:  # a demo's results.json
             for name, info in data["training"].items():
@@ -74,13 +74,73 @@ def render_table(rows: list[dict], training: dict, variants: list[str] | None = 
     return "\n".join(out)
 
 
-def update_markdown(path: Path, table: str) -> Path:
-    """Replace the generated block of `path` (created with the markers if missing); atomic write."""
+def _cpu(data: dict) -> str:
+    """The CPU a result file says it was measured on, in a few words."""
+    for key in ("meta", "machine"):
+        info = data.get(key)
+        if isinstance(info, dict) and isinstance(info.get("cpu"), dict):
+            cpu = info["cpu"]
+            return f"{cpu.get('model', '?')}, {cpu.get('isa') or cpu.get('torch_capability', '?')}, " \
+                   f"{info.get('numeric_path', 'fp32' if not cpu.get('native_bf16') else 'bf16')}"
+    hardware = data.get("hardware")
+    return hardware.split(",")[0].replace("(R)", "") if isinstance(hardware, str) else "not recorded"
+
+
+def headline_rows(spec_path: Path) -> list[dict]:
+    """Resolve each headline entry to its stored result: {task, route, block, seeds, n, successes, ci95, ...}.
+
+    An entry names `source` (a JSON file beside the spec) and `match` (keys one element of its `rows` has);
+    `seeds` and `block` come from that row unless the entry gives them. A missing file, no matching row or
+    more than one is an error naming the entry, so a renamed result cannot leave a stale number on the page.
+    """
+    spec_path = Path(spec_path)
+    spec = json.loads(spec_path.read_text())
+    out = []
+    for entry in spec["rows"]:
+        source = spec_path.parent / entry["source"]
+        if not source.is_file():
+            raise ValueError(f"headline row {entry['route']!r}: no result file {source}")
+        data = json.loads(source.read_text())
+        found = [r for r in data.get("rows", []) if all(r.get(k) == v for k, v in entry["match"].items())]
+        if len(found) != 1:
+            raise ValueError(f"headline row {entry['route']!r}: {len(found)} rows of {source.name} match "
+                             f"{entry['match']} (need exactly one)")
+        row = found[0]
+        s = success_summary([True] * row["successes"] + [False] * (row["n"] - row["successes"]))
+        block = entry.get("block") or row.get("block")
+        if block not in BLOCK_TITLES:
+            raise ValueError(f"headline row {entry['route']!r}: block must be one of {sorted(BLOCK_TITLES)}")
+        out.append({**entry, **s, "block": block, "seeds": entry.get("seeds") or row.get("seeds"),
+                    "cpu": _cpu(data)})
+    return out
+
+
+def render_headline(spec_path: Path) -> str:
+    """The headline tables (test blocks, then validation blocks) as Markdown."""
+    rows = headline_rows(spec_path)
+    out: list[str] = []
+    for block, title in BLOCK_TITLES.items():
+        mine = [r for r in rows if r["block"] == block]
+        if not mine:
+            continue
+        out += [f"**{title}**", "", "| task | route | seeds | success (95% CI) | CPU | result file | rerun |",
+                "|---|---|---|---|---|---|---|"]
+        for r in mine:
+            a, b = r["seeds"]
+            out.append(f"| {r['task']} | {r['route']} | {a}–{b - 1} | **{r['successes']}/{r['n']} = "
+                       f"{r['pc_success']:.0f}%** ({r['ci95'][0]:.0f}–{r['ci95'][1]:.0f}) | {r['cpu']} | "
+                       f"`{r['source']}` | `{r['reproduce']}` |")
+        out.append("")
+    return "\n".join(out).rstrip()
+
+
+def update_markdown(path: Path, table: str, begin: str = BEGIN, end: str = END) -> Path:
+    """Replace the generated block of `path` between `begin` and `end` (added if missing); atomic write."""
     path = Path(path)
-    text = path.read_text() if path.is_file() else f"# Results\n\n{BEGIN}\n{END}\n"
-    if BEGIN not in text or END not in text:
-        text = text.rstrip() + f"\n\n{BEGIN}\n{END}\n"
-    head, rest = text.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    new = f"{head}{BEGIN}\n{table}\n{END}{tail}"
+    text = path.read_text() if path.is_file() else f"# Results\n\n{begin}\n{end}\n"
+    if begin not in text or end not in text:
+        text = text.rstrip() + f"\n\n{begin}\n{end}\n"
+    head, rest = text.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    new = f"{head}{begin}\n{table}\n{end}{tail}"
     return write_atomic(path, new)

@@ -225,6 +225,9 @@ def _process_main(spec: EvalSpec, seeds: list[int], video_seeds: set[int], q, th
 
     from tqdm import tqdm
 
+    from smolmem.console import quiet_like_parent
+
+    quiet_like_parent()
     tqdm.set_lock(threading.RLock())  # tqdm's default multiprocessing lock would leak semaphores at exit
     try:
         _worker(spec, seeds, video_seeds, q.put, threads)

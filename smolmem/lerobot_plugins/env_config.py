@@ -8,8 +8,7 @@ from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 
-from smolmem.sim.arms import MOTOR_NAMES
-from smolmem.sim.tasks.base import ENVIRONMENT_STATE_NAMES
+from smolmem.schema import ENVIRONMENT_STATE_NAMES, GYM_NAMESPACE, MOTOR_NAMES
 
 
 @EnvConfig.register_subclass("smolmem")
@@ -57,16 +56,37 @@ class SmolMemEnvConfig(EnvConfig):
 
     @property
     def gym_id(self) -> str:
-        return f"smolmem/{self.task}"
+        return f"{GYM_NAMESPACE}/{self.task}"
 
     @property
     def gym_kwargs(self) -> dict:
         kwargs = {"image_size": self.image_size, "cameras": tuple(self.cameras),
                   "domain_randomization": self.domain_randomization, "environment_state": self.environment_state,
-                  "environment_state_noise": self.environment_state_noise,
-                  "layout_perception": self.layout_perception}
+                  "environment_state_noise": self.environment_state_noise}
         if self.language_probe:
             kwargs["language_probe"] = self.language_probe
         if self.episode_length:
             kwargs["max_episode_steps"] = self.episode_length
         return kwargs
+
+    def create_envs(self, n_envs: int, use_async_envs: bool = False):
+        """LeRobot's vector envs of this task; with `layout_perception`, each twin wrapped so that its told
+        layout is what the perception sees (the simulator never loads it)."""
+        if not self.layout_perception:
+            return super().create_envs(n_envs, use_async_envs)
+        import gymnasium as gym
+
+        import smolmem.sim  # noqa: F401  (registers the twins)
+        from smolmem.perception.model import LayoutPerception
+        from smolmem.perception.twin import PerceivedLayoutEnv
+
+        perception = LayoutPerception.load(self.layout_perception)
+
+        def make_one():
+            env = gym.make(self.gym_id, disable_env_checker=self.disable_env_checker, **self.gym_kwargs)
+            return PerceivedLayoutEnv(env, perception)
+
+        vector = gym.vector.AsyncVectorEnv if (use_async_envs and n_envs > 1) else gym.vector.SyncVectorEnv
+        extra = {"context": "forkserver"} if vector is gym.vector.AsyncVectorEnv else {}
+        envs = vector([make_one for _ in range(n_envs)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP, **extra)
+        return {self.type: {0: envs}}

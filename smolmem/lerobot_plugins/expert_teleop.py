@@ -15,7 +15,7 @@ from lerobot.teleoperators.config import TeleoperatorConfig
 from lerobot.teleoperators.teleoperator import Teleoperator
 
 from smolmem.errors import SmolMemError
-from smolmem.sim.arms import MOTOR_NAMES
+from smolmem.schema import MOTOR_NAMES, motor_feature
 from smolmem.sim.experts import WaypointExpert, make_expert
 
 
@@ -42,7 +42,7 @@ class SmolMemExpert(Teleoperator):
 
     @cached_property
     def action_features(self) -> dict:
-        return {f"{m}.pos": float for m in MOTOR_NAMES}
+        return {motor_feature(m): float for m in MOTOR_NAMES}
 
     @cached_property
     def feedback_features(self) -> dict:
@@ -73,7 +73,7 @@ class SmolMemExpert(Teleoperator):
             self._expert = make_expert(twin.env)
             self._episode = twin.episode_index
         action = self._expert.act()
-        return {f"{m}.pos": float(v) for m, v in zip(MOTOR_NAMES, action, strict=True)}
+        return {motor_feature(m): float(v) for m, v in zip(MOTOR_NAMES, action, strict=True)}
 
     def send_feedback(self, feedback: dict) -> None:
         pass

@@ -20,6 +20,7 @@ from lerobot.robots.so_follower import SOFollower, SOFollowerRobotConfig
 from lerobot.utils.decorators import check_if_not_connected
 
 from smolmem.errors import SmolMemError
+from smolmem.schema import POSITION_SUFFIX, motor_feature, motor_of
 from smolmem.servo.control_table import FIELDS, RESOLUTION
 from smolmem.servo.protocol import error_text
 from smolmem.servo.safety import CommandLimiter, HealthThresholds, SafetyLimits, StallDetector, no_status_message
@@ -187,13 +188,13 @@ class SmolMemSOFollower(SOFollower):
             raise self._lost(err) from err
         if self.alignment is None:
             return obs
-        motors = {k: v for k, v in obs.items() if k.endswith(".pos")}
+        motors = {k: v for k, v in obs.items() if k.endswith(POSITION_SUFFIX)}
         return {**obs, **self.alignment.to_twin(motors)}
 
     @check_if_not_connected
     def send_action(self, action: dict) -> dict:
         if self.alignment is not None:
-            sent = self._send_action(self.alignment.to_real({k: v for k, v in action.items() if k.endswith(".pos")}))
+            sent = self._send_action(self.alignment.to_real({k: v for k, v in action.items() if k.endswith(POSITION_SUFFIX)}))
             return self.alignment.to_twin(sent)
         return self._send_action(action)
 
@@ -203,7 +204,7 @@ class SmolMemSOFollower(SOFollower):
                                "reconnect the robot")
         try:
             now = time.monotonic()
-            goal = {k.removesuffix(".pos"): float(v) for k, v in action.items() if k.endswith(".pos")}
+            goal = {motor_of(k): float(v) for k, v in action.items() if k.endswith(POSITION_SUFFIX)}
             present = self.bus.sync_read("Present_Position", num_retry=self.config.num_read_retries)
             current = self.bus.sync_read("Present_Current", normalize=False)
             error = {m: self._goal.get(m, present[m]) - present[m] for m in present}
@@ -220,7 +221,7 @@ class SmolMemSOFollower(SOFollower):
                 logger.debug("limited: %s", ", ".join(notes))
             self.bus.sync_write("Goal_Position", goal)
             self._goal.update(goal)
-            return {f"{m}.pos": v for m, v in goal.items()}
+            return {motor_feature(m): v for m, v in goal.items()}
         except SmolMemError:
             raise
         except ConnectionError as err:

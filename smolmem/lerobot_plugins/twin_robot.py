@@ -17,7 +17,7 @@ from lerobot.robots.config import RobotConfig
 from lerobot.robots.robot import Robot
 
 from smolmem.errors import SmolMemError
-from smolmem.sim.arms import MOTOR_NAMES
+from smolmem.schema import MOTOR_NAMES, motor_feature
 from smolmem.sim.env import TwinEnv
 
 logger = logging.getLogger(__name__)
@@ -84,7 +84,7 @@ class SOTwin(Robot):
 
     @property
     def _motors_ft(self) -> dict[str, type]:
-        return {f"{m}.pos": float for m in MOTOR_NAMES}
+        return {motor_feature(m): float for m in MOTOR_NAMES}
 
     @cached_property
     def observation_features(self) -> dict:
@@ -124,16 +124,16 @@ class SOTwin(Robot):
 
     def get_observation(self) -> dict:
         self._require_connected()
-        obs = {f"{m}.pos": float(v) for m, v in zip(MOTOR_NAMES, self._obs["agent_pos"], strict=True)}
+        obs = {motor_feature(m): float(v) for m, v in zip(MOTOR_NAMES, self._obs["agent_pos"], strict=True)}
         obs.update(self._obs["pixels"])
         return obs
 
     def send_action(self, action: dict) -> dict:
         self._require_connected()
-        missing = [f"{m}.pos" for m in MOTOR_NAMES if f"{m}.pos" not in action]
+        missing = [motor_feature(m) for m in MOTOR_NAMES if motor_feature(m) not in action]
         if missing:
             raise SmolMemError(f"action is missing {missing}; the twin takes {list(self.action_features)}")
-        goal = np.array([float(action[f"{m}.pos"]) for m in MOTOR_NAMES], dtype=np.float32)
+        goal = np.array([float(action[motor_feature(m)]) for m in MOTOR_NAMES], dtype=np.float32)
         if self.config.max_relative_target is not None:
             present = self._obs["agent_pos"]
             cap = self.config.max_relative_target
@@ -146,7 +146,7 @@ class SOTwin(Robot):
                                   "steps": int(self.env.step_count)})
             self.episode_index += 1
             self._new_episode()
-        return {f"{m}.pos": float(v) for m, v in zip(MOTOR_NAMES, goal, strict=True)}
+        return {motor_feature(m): float(v) for m, v in zip(MOTOR_NAMES, goal, strict=True)}
 
     def disconnect(self) -> None:
         if self.env is not None:

@@ -9,6 +9,7 @@ import numpy as np
 from tqdm import tqdm
 
 from smolmem.errors import SmolMemError
+from smolmem.schema import GOAL_XY, OBJECT_POSITION, OBJECT_YAW
 
 
 @dataclass
@@ -56,7 +57,7 @@ def render_layouts(task: str, robot: str, seeds: list[int], cameras: list[str], 
             for c in cameras:
                 images[c][i] = obs["pixels"][c]
             states[i] = obs["environment_state"]
-            world = np.array([states[i][:3], [*states[i][4:6], 0.0]])
+            world = np.array([states[i][OBJECT_POSITION], [*states[i][GOAL_XY], 0.0]])
             for c in cameras:
                 points[c][i] = project(env.model, env.data, env.handles.cameras[c], world)
             instructions.append(env.instruction)
@@ -97,8 +98,8 @@ def dataset_frames(dataset, layouts: dict[int, np.ndarray], cameras: list[str], 
         if points is not None:
             tcp, _ = kinematics.pose(item["observation.state"].numpy())
             state = layouts[ep]
-            ahead = object_ahead * np.array([np.cos(state[3]), np.sin(state[3]), 0.0])
-            world = np.array([state[:3] + ahead, [*state[4:6], 0.0], tcp])
+            ahead = object_ahead * np.array([np.cos(state[OBJECT_YAW]), np.sin(state[OBJECT_YAW]), 0.0])
+            world = np.array([state[OBJECT_POSITION] + ahead, [*state[GOAL_XY], 0.0], tcp])
             for c in cameras:
                 points[c].append(project(kinematics.model, kinematics.data, kinematics.handles.cameras[c], world))
     return LayoutFrames(images={c: np.stack(v) for c, v in images.items()}, instructions=instructions,

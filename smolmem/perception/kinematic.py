@@ -23,13 +23,12 @@ import numpy as np
 from lerobot.utils.constants import OBS_ENV_STATE
 
 from smolmem.errors import SmolMemError
-from smolmem.sim.arms import GRIPPER, MOTOR_NAMES, ArmSpec, get_arm
+from smolmem.schema import GRIPPER, KINEMATIC, MOTOR_FEATURES, MOTOR_NAMES, environment_state_names
+from smolmem.sim.arms import ArmSpec, get_arm
 from smolmem.sim.scene import compile_scene, new_scene_spec
-from smolmem.sim.tasks.base import environment_state_names
 
 logger = logging.getLogger(__name__)
 
-KINEMATIC = "kinematic"  # the environment-state kind of labels derived from the arm's own recording
 _GRIPPER = MOTOR_NAMES.index(GRIPPER)
 
 
@@ -129,7 +128,7 @@ class EpisodeLayouts:
 def dataset_layouts(dataset, robot: str) -> EpisodeLayouts:
     """Kinematic layouts of every episode of a LeRobotDataset (its observation.state and action columns)."""
     names = dataset.meta.features.get("observation.state", {}).get("names") or []
-    expected = [f"{m}.pos" for m in MOTOR_NAMES]
+    expected = MOTOR_FEATURES
     if list(names) != expected:
         raise SmolMemError(f"kinematic labels need observation.state with the joints {expected} (an SO-100/SO-101 "
                            f"recording); this dataset has {list(names)}")

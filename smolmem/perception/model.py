@@ -7,8 +7,6 @@ import json
 import logging
 import math
 import re
-import shutil
-import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -17,7 +15,8 @@ import torch
 from torch import Tensor, nn
 
 from smolmem.errors import SmolMemError
-from smolmem.sim.tasks.base import ENVIRONMENT_STATE_NAMES
+from smolmem.paths import atomic_folder
+from smolmem.schema import ENVIRONMENT_STATE_NAMES, GOAL_X, GOAL_XY, GOAL_Y, OBJECT_X, OBJECT_XY, OBJECT_Y, OBJECT_YAW, OBJECT_Z
 
 logger = logging.getLogger(__name__)
 
@@ -86,9 +85,9 @@ class LayoutPerceptionConfig:
 
 def encode_targets(state: np.ndarray) -> np.ndarray:
     """environment_state rows (N, 6) -> regression targets (N, 7)."""
-    yaw = state[:, 3] * 4
-    return np.stack([state[:, 0], state[:, 1], state[:, 2], np.sin(yaw), np.cos(yaw), state[:, 4], state[:, 5]],
-                    axis=1).astype(np.float32)
+    yaw = state[:, OBJECT_YAW] * 4
+    return np.stack([state[:, OBJECT_X], state[:, OBJECT_Y], state[:, OBJECT_Z], np.sin(yaw), np.cos(yaw),
+                     state[:, GOAL_X], state[:, GOAL_Y]], axis=1).astype(np.float32)
 
 
 def decode_targets(targets: np.ndarray) -> np.ndarray:
@@ -367,23 +366,11 @@ class LayoutPerception(nn.Module):
         from safetensors.torch import save_file
 
         folder = Path(folder)
-        folder.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
-        try:
+        with atomic_folder(folder) as tmp:
             (tmp / "config.json").write_text(json.dumps({"type": "smolmem_layout_perception",
                                                          "state_names": ENVIRONMENT_STATE_NAMES,
                                                          **asdict(self.config)}, indent=2))
             save_file({k: v.contiguous() for k, v in self.state_dict().items()}, str(tmp / "model.safetensors"))
-            if folder.exists():
-                old = folder.with_name(f".{folder.name}.old")
-                shutil.rmtree(old, ignore_errors=True)
-                folder.rename(old)
-                tmp.rename(folder)
-                shutil.rmtree(old)
-            else:
-                tmp.rename(folder)
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
         return folder
 
     @classmethod
@@ -413,10 +400,10 @@ class LayoutPerception(nn.Module):
 def position_error_cm(pred: np.ndarray, true: np.ndarray) -> dict[str, float]:
     """RMS errors of predicted against true environment_state rows: positions in cm, yaw in degrees (mod 90°)."""
     err = pred - true
-    yaw = (err[:, 3] + math.pi / 4) % (math.pi / 2) - math.pi / 4
+    yaw = (err[:, OBJECT_YAW] + math.pi / 4) % (math.pi / 2) - math.pi / 4
     rms = lambda e: float(np.sqrt(np.mean(np.square(e))))  # noqa: E731
-    return {"object_x_cm": 100 * rms(err[:, 0]), "object_y_cm": 100 * rms(err[:, 1]),
-            "object_xy_cm": 100 * rms(np.linalg.norm(err[:, :2], axis=1)),
+    return {"object_x_cm": 100 * rms(err[:, OBJECT_X]), "object_y_cm": 100 * rms(err[:, OBJECT_Y]),
+            "object_xy_cm": 100 * rms(np.linalg.norm(err[:, OBJECT_XY], axis=1)),
             "object_yaw_deg": math.degrees(rms(yaw)),
-            "goal_x_cm": 100 * rms(err[:, 4]), "goal_y_cm": 100 * rms(err[:, 5]),
-            "goal_xy_cm": 100 * rms(np.linalg.norm(err[:, 4:6], axis=1))}
+            "goal_x_cm": 100 * rms(err[:, GOAL_X]), "goal_y_cm": 100 * rms(err[:, GOAL_Y]),
+            "goal_xy_cm": 100 * rms(np.linalg.norm(err[:, GOAL_XY], axis=1))}

@@ -28,6 +28,7 @@ from smolmem.perception.model import (
     position_error_cm,
     words,
 )
+from smolmem.schema import OBJECT_Z, task_id
 
 logger = logging.getLogger(__name__)
 
@@ -168,12 +169,12 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
                                     yaw_crops=yaw_crops,
                                     target_mean=targets.mean(0).tolist(),
                                     target_std=np.maximum(targets.std(0), 1e-3).tolist(),
-                                    task=f"{spec.robot.upper()}{spec.task}-v0",
+                                    task=task_id(spec.robot, spec.task),
                                     constant_state=[float(np.median(col)) if col.std() < 1e-6 else None
                                                     for col in train.states.T])
     if spec.from_recording and spec.calibrated_cameras and spec.geometric_camera:
         config.calibrated = camera_model(spec.robot, spec.geometric_camera)
-        config.plane_z = [float(np.median(train.states[:, 2])), 0.0]  # the grasp point's height; the table
+        config.plane_z = [float(np.median(train.states[:, OBJECT_Z])), 0.0]  # the grasp point's height; the table
         config.locate_px = spec.locate_px
         config.object_ahead = train_ahead if spec.find_object else 0.0
         if spec.arm_reference:

@@ -52,14 +52,14 @@ class SmolMemConfig(PreTrainedConfig):
     # nano/tiny: the connector also sees each visual token's grid cell (sines and cosines of its row and
     # column). A CNN's features say what is in a cell, not where the cell is; SigLIP (smolvlm2) adds its own.
     # Off by default: it fits PickPlace better but moved no success rate, and its one demo run scored lower on
-    # CueRecall (docs/results.md).
+    # CueRecall (notes/results-history.md).
     vision_positions: bool = False
 
     # Action expert and flow matching
     expert_width_multiplier: float = 0.75
     self_attn_every_n_layers: int = 2
     # Self-attention layers also read their LM layer's prefix, as SmolVLA's do. Off by default: on the demo's
-    # data it changed neither the loss nor PickPlace and cost ~18% of a memory-on CPU step (docs/results.md).
+    # data it changed neither the loss nor PickPlace and cost ~18% of a memory-on CPU step (notes/results-history.md).
     prefix_self_attn: bool = False
     # Trainable spatial readout: this many instruction-conditioned keypoints per camera (expected (x, y) of a
     # softmax over the 8x8 grid, readout.py) join the expert's cross-attention. 0 = off.
@@ -82,7 +82,7 @@ class SmolMemConfig(PreTrainedConfig):
     environment_state_std: list[float] | None = None  # the dataset's std of its (x, y) values, 0 for the others
     # Told values the policy never reads (held at the dataset's mean in training and at inference), e.g.
     # ["object.yaw"]: the layout perception does not see the cube's yaw, so a policy that learned to rely on
-    # the told one fails through it (docs/results.md).
+    # the told one fails through it (notes/results-history.md).
     environment_state_ignore: list[str] = field(default_factory=list)
     # A layout perception inside the checkpoint (`smolmem perception train`, e.g. on the same dataset's kinematic
     # labels): when a batch has no observation.environment_state (a real arm, a twin that renders pixels only), the

@@ -7,12 +7,17 @@ import torch
 from torch import Tensor
 
 from smolmem.errors import SmolMemError
+from smolmem.schema import ENVIRONMENT_STATE_NAMES, PLANAR, environment_state_index
 
 
 def xy_std(names: list[str], std) -> list[float]:
-    """The dataset's std of each (x, y)-named value, 0 for the others (the noise's scale, kept in the config)."""
-    return [float(v) if str(n).endswith((".x", ".y")) else 0.0
-            for n, v in zip(names, torch.as_tensor(std).reshape(-1).tolist(), strict=True)]
+    """The dataset's std of each value on the table's plane (object and goal x, y), 0 for the others (the
+    noise's scale, kept in the config); `names` are a twin kind's, in `ENVIRONMENT_STATE_NAMES` order."""
+    values = torch.as_tensor(std).reshape(-1).tolist()
+    if len(values) != len(names) or len(names) != len(ENVIRONMENT_STATE_NAMES):
+        raise SmolMemError(f"environment_state_train_noise needs the twins' {len(ENVIRONMENT_STATE_NAMES)} "
+                           f"environment-state values {ENVIRONMENT_STATE_NAMES}; the dataset has {list(names)}")
+    return [float(v) if i in PLANAR else 0.0 for i, v in enumerate(values)]
 
 
 def perception_like_offset(env_state: Tensor, std: list[float] | None, sigma: float) -> Tensor:
@@ -28,13 +33,10 @@ def perception_like_offset(env_state: Tensor, std: list[float] | None, sigma: fl
 
 def ignored_dims(names: list[str]) -> list[int]:
     """Indices in a twin's environment_state of the named values ("object.yaw", ...)."""
-    from smolmem.sim.tasks.base import ENVIRONMENT_STATE_NAMES
-
-    unknown = [n for n in names if n not in ENVIRONMENT_STATE_NAMES]
-    if unknown:
-        raise SmolMemError(f"--policy.environment_state_ignore: unknown {unknown}; the twins' environment_state "
-                           f"holds {ENVIRONMENT_STATE_NAMES}")
-    return [ENVIRONMENT_STATE_NAMES.index(n) for n in names]
+    try:
+        return [environment_state_index(n) for n in names]
+    except ValueError as err:
+        raise SmolMemError(f"--policy.environment_state_ignore: {err}") from err
 
 
 def hold_ignored(env_state: Tensor, dims: list[int]) -> Tensor:

@@ -20,20 +20,24 @@ from pathlib import Path
 
 import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
-from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS, OBS_STATE
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from torch import Tensor
 
+from smolmem.console import prints_to_log
 from smolmem.errors import SmolMemError
 from smolmem.numerics import BF16, INT8, resolve_dtype, warn_slow_bf16
 from smolmem.perception.model import LayoutPerception
-from smolmem.policy.backbone import TOKENS_PER_FRAME, PrefixEncoding
+from smolmem.policy.backbone import PrefixEncoding
 from smolmem.policy.configuration_smolmem import CHECKPOINT_FORMAT, SmolMemConfig
+from smolmem.policy.encoder import FrameEncoder
 from smolmem.policy.env_state_noise import hold_ignored, ignored_dims, perception_like_offset, xy_std
-from smolmem.policy.frame_cache import FrameCache, frame_keys, pack_prefix, unpack_prefix
+from smolmem.policy.frame_cache import FrameCache, frame_keys
+from smolmem.policy.inputs import PolicyInputs, frame_index, policy_inputs
 from smolmem.policy.memory import BankState
 from smolmem.policy.model import SmolMemModel, perceptual_mask, select_frames
 from smolmem.policy.perceived_layout import PerceivedLayout
 from smolmem.policy.world_model import distillation_loss
+from smolmem.schema import KINEMATIC, LAYOUT, LIVE, environment_state_kind
 
 logger = logging.getLogger(__name__)
 
@@ -63,17 +67,16 @@ class SmolMemPolicy(PreTrainedPolicy):
             config.dataset_fps = float(meta.fps)
         if meta is not None and config.use_environment_state:  # evaluation must give the kind it was trained on
             names = getattr(meta, "features", {}).get(OBS_ENV_STATE, {}).get("names") or []
-            kinds = {str(n).split(".", 1)[0] for n in names}  # twins name them "<kind>.object.x", ...
-            if len(kinds) == 1 and kinds <= {"layout", "live", "kinematic"}:
-                config.environment_state_kind = kinds.pop()
+            kind = environment_state_kind(names, (LAYOUT, LIVE, KINEMATIC))
+            if kind:
+                config.environment_state_kind = kind
             std = (getattr(meta, "stats", None) or {}).get(OBS_ENV_STATE, {}).get("std")
-            if std is not None and len(names) == len(std):  # the training noise's scale
+            if kind and std is not None and len(names) == len(std):  # the training noise's scale
                 config.environment_state_std = xy_std(names, std)
         self.perceived_layout = self._build_perceived_layout(config, meta)
         self._warned_no_frame_index = False
         self._ignored_env_dims = ignored_dims(config.environment_state_ignore)
-        self._feature_cache = FrameCache(config.max_cached_frames)  # frame -> frozen vision features
-        self._prefix_cache = FrameCache(config.max_cached_frames)  # frame -> whole prefix (frozen connector)
+        self.encoder = FrameEncoder(self.model, config)  # the frozen parts' outputs, cached in training
         self._bf16 = False
         self._int8 = False
         if config.use_amp and str(config.device or "cpu").startswith("cpu"):
@@ -143,65 +146,10 @@ class SmolMemPolicy(PreTrainedPolicy):
         return len(self._bank)
 
     # ---------------------------------------------------------------- inputs
-    def _inputs(self, batch: dict[str, Tensor], images_optional: bool = False):
-        """Images (B, G, C, 3, H, W), camera mask (B, C), state (B, G, S), language (B, L).
-
-        With `images_optional` a batch without any camera gives images and camera mask None (frames whose
-        prefix is cached, e.g. after `fill_prefix_cache`).
-        """
-        extra = [k for k in batch if k.startswith("observation.images.") and not k.endswith("_is_pad")
-                 and k not in self.camera_keys]
-        if extra:
-            raise SmolMemError(
-                f"unexpected camera key(s) {extra}; this policy was trained on {self.camera_keys}: rename them with "
-                "--rename_map='{\"" + extra[0] + "\": \"" + self.camera_keys[0] + "\"}' or drop them")
-        present = [k for k in self.camera_keys if k in batch]
-        if not present and images_optional and batch.get(OBS_STATE) is not None and OBS_LANGUAGE_TOKENS in batch:
-            state = batch[OBS_STATE]
-            return None, None, state if state.dim() == 3 else state[:, None], batch[OBS_LANGUAGE_TOKENS], \
-                batch[OBS_LANGUAGE_ATTENTION_MASK].bool()
-        missing = [k for k in self.camera_keys if k not in batch]
-        required_missing = [k for k in missing if k.removeprefix("observation.images.") not in self.config.optional_cameras
-                            and k not in self.config.optional_cameras]
-        if required_missing:
-            raise SmolMemError(
-                f"missing camera key(s) {required_missing}; the policy expects {self.camera_keys}: rename your cameras "
-                "with --rename_map, or list absent ones in --policy.optional_cameras to mask them")
-        ref = batch[present[0]]
-        grouped = ref.dim() == 5
-        b = ref.shape[0]
-        g = ref.shape[1] if grouped else 1
-        h, w = ref.shape[-2:]
-        imgs, cam_mask = [], []
-        for k in self.camera_keys:
-            if k in batch:
-                x = batch[k] if grouped else batch[k][:, None]
-                imgs.append(x)
-                cam_mask.append(torch.ones(b, dtype=torch.bool, device=ref.device))
-            else:
-                imgs.append(torch.zeros(b, g, 3, h, w, device=ref.device))
-                cam_mask.append(torch.zeros(b, dtype=torch.bool, device=ref.device))
-        images = torch.stack(imgs, dim=2)  # each backbone resizes to its own input size
-        state = batch.get(OBS_STATE)
-        if state is None and (self.config.training_stage == "world_model" or not self.state_dim):
-            state = torch.zeros(b, g, max(1, self.state_dim), device=ref.device)  # not used by this stage
-        elif state is None:
-            raise SmolMemError(f"the batch has no {OBS_STATE}; the policy expects {self.state_dim} joint values")
-        elif state.dim() == 2:
-            state = state[:, None]
-        if self.state_dim and state.shape[-1] != self.state_dim:
-            raise SmolMemError(f"observation.state has {state.shape[-1]} values, the policy expects {self.state_dim}")
-        if OBS_LANGUAGE_TOKENS not in batch:
-            raise SmolMemError("the batch has no tokenized instruction: run it through the policy's preprocessor "
-                               "(make_smolmem_pre_post_processors) so the task string is tokenized")
-        return images, torch.stack(cam_mask, dim=1), state, batch[OBS_LANGUAGE_TOKENS], \
-            batch[OBS_LANGUAGE_ATTENTION_MASK].bool()
-
-    def _encode_frames(self, images, cam_mask, state, lang_ids, lang_mask, features=None) -> PrefixEncoding:
-        """Encode all G frames of a (B, G, ...) batch at once -> a B*G batch (row sample * G + frame)."""
-        b, g = images.shape[:2]
-        return self.model.encode(images.flatten(0, 1), cam_mask.repeat_interleave(g, 0), state.flatten(0, 1),
-                                 lang_ids.repeat_interleave(g, 0), lang_mask.repeat_interleave(g, 0), features)
+    def inputs(self, batch: dict[str, Tensor], images_optional: bool = False) -> PolicyInputs:
+        """The batch's cameras (with the mask of absent optional ones), state and instruction, checked
+        (`policy/inputs.py`)."""
+        return policy_inputs(batch, self.config, self.state_dim, images_optional)
 
     def _attach_env_state(self, enc: PrefixEncoding, batch: dict[str, Tensor], last_only: bool = False) -> None:
         """Give the encoding (B*G rows, sample-major) the batch's privileged environment state, when used."""
@@ -223,55 +171,18 @@ class SmolMemPolicy(PreTrainedPolicy):
         enc.env_state = (env_state[:, -1:] if last_only else env_state).flatten(0, 1).to(enc.cognitive.device)
 
     def _frame_index(self, batch: dict[str, Tensor]) -> Tensor | None:
-        """Each sample's frame index in its episode: given, or from the timestamp LeRobot's processors keep."""
-        if "frame_index" in batch:
-            return batch["frame_index"]
-        if "timestamp" in batch and self.config.dataset_fps:
-            return torch.round(batch["timestamp"].double() * self.config.dataset_fps).long()
-        if not self._warned_no_frame_index:
+        index = frame_index(batch, self.config.dataset_fps)
+        if index is None and not self._warned_no_frame_index:
             logger.warning("the batch has neither frame_index nor timestamp with a known dataset fps: memory "
                            "timesteps count from 0 and the frame caches are off")
             self._warned_no_frame_index = True
-        return None
-
-    def _cached_prefix(self, keys: list[int], inputs) -> PrefixEncoding:
-        """With a frozen connector: whole prefix encodings (B*G frames) from the RAM cache, computing missing ones."""
-        images, cam_mask, state, lang_ids, lang_mask = inputs
-        g = state.shape[1]
-
-        def compute(todo: list[int]) -> list[tuple]:
-            if images is None:
-                raise SmolMemError(f"dataset frame(s) {[keys[i] for i in todo][:5]} are not in the prefix cache and "
-                                   "the batch has no images: encode every frame first (fill_prefix_cache) or keep "
-                                   "the cameras in the batch")
-            rows = torch.tensor(todo, device=images.device)
-            with torch.no_grad():
-                enc = self.model.encode(images.flatten(0, 1)[rows], cam_mask[rows // g], state.flatten(0, 1)[rows],
-                                        lang_ids[rows // g], lang_mask[rows // g])
-                if self.config.use_world_model:  # frozen in the policy stage: its tokens are cached with the prefix
-                    enc.imagined = self.model.imagine(enc)
-                return pack_prefix(enc)
-
-        return unpack_prefix(self._prefix_cache.lookup(keys, compute), self.model.backbone.lm_dtype)
-
-    def _cached_features(self, keys: list[int], images: Tensor) -> Tensor:
-        """Vision features (B*G, C, 64, F) from the RAM cache, computing and storing the frames it lacks."""
-
-        def compute(todo: list[int]) -> list[Tensor]:
-            bb = self.model.backbone
-            flat = images.flatten(0, 1)[todo]
-            with torch.no_grad():
-                feats = bb.vision_features(flat.flatten(0, 1).to(bb.vision_dtype))
-            return list(feats.reshape(len(todo), flat.shape[1], TOKENS_PER_FRAME, -1))
-
-        items = self._feature_cache.lookup(keys, compute, store=lambda f: f.to(torch.bfloat16))
-        return torch.stack([f.float() for f in items])
+        return index
 
     # ---------------------------------------------------------------- training
     @property
     def prefix_cache(self) -> FrameCache:
         """Dataset frame index -> packed prefix (with a frozen connector and cached features)."""
-        return self._prefix_cache
+        return self.encoder.prefix_cache
 
     def fill_prefix_cache(self, batch: dict[str, Tensor]) -> int:
         """Encode and keep the prefix of each frame of a preprocessed batch of single frames, keyed by the
@@ -280,8 +191,8 @@ class SmolMemPolicy(PreTrainedPolicy):
         if not (self.config.cache_vision_features and self.config.freeze_connector):
             raise SmolMemError("fill_prefix_cache needs --policy.cache_vision_features=true and "
                                "--policy.freeze_connector=true")
-        self._cached_prefix(batch["index"].reshape(-1).long().tolist(), self._inputs(batch))
-        return len(self._prefix_cache)
+        self.encoder.cached_prefix(batch["index"].reshape(-1).long().tolist(), self.inputs(batch))
+        return len(self.encoder.prefix_cache)
 
     def get_optim_params(self):
         if self.config.training_stage == "world_model":
@@ -292,9 +203,9 @@ class SmolMemPolicy(PreTrainedPolicy):
         """Training loss: the mean, or one value per sample with reduction="none" (LeRobot's sample weighting)."""
         if self.config.training_stage == "world_model":
             return self._world_model_loss(batch, reduction)
-        prefix_cached = self.config.cache_vision_features and self.config.freeze_connector
-        inputs = self._inputs(batch, images_optional=prefix_cached)
-        images, cam_mask, state, lang_ids, lang_mask = inputs
+        prefix_cached = self.encoder.caches_prefix
+        inputs = self.inputs(batch, images_optional=prefix_cached)
+        state = inputs.state
         b, g = state.shape[:2]
         offsets = self.config.group_offsets
         if g != len(offsets):
@@ -306,16 +217,7 @@ class SmolMemPolicy(PreTrainedPolicy):
         every = self.config.prefix_cache_every if prefix_cached else 1
         keys = (frame_keys(batch.get("index"), frame_index, offsets, b, every) if self.config.cache_vision_features
                 else None)
-        if keys is not None and prefix_cached:
-            if every > 1 and images is not None:  # a missing key would be encoded from another frame's images
-                raise SmolMemError("--policy.prefix_cache_every > 1 trains on prefixes encoded before the first "
-                                   "step: run training through `python -m smolmem.training.prefill`")
-            enc = self._cached_prefix(keys, inputs)
-        else:
-            if images is None:
-                raise SmolMemError("the batch has no images and no frame index to find cached prefixes by")
-            features = self._cached_features(keys, images) if keys is not None else None
-            enc = self._encode_frames(images, cam_mask, state, lang_ids, lang_mask, features)
+        enc = self.encoder.training_prefix(inputs, keys, every)
         self._attach_env_state(enc, batch)
         now = torch.zeros(b, device=state.device) if frame_index is None else frame_index.reshape(b).float()
         actions, action_pad = batch[ACTION], batch.get(f"{ACTION}_is_pad")
@@ -354,7 +256,7 @@ class SmolMemPolicy(PreTrainedPolicy):
         return self.model.flow_loss(ctx, chunks, pads).view(g, b).T
 
     def _world_model_loss(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
-        images, cam_mask, _, _, _ = self._inputs(batch)
+        images, cam_mask, _, _, _ = self.inputs(batch)
         b, g = images.shape[:2]
         if g != 2:
             raise SmolMemError(f"world-model training expects frames (t, t+k), got {g} frames per sample")
@@ -403,8 +305,8 @@ class SmolMemPolicy(PreTrainedPolicy):
     def observe(self, batch: dict[str, Tensor]) -> None:
         """Encode the current frame and write it to memory without predicting actions."""
         self._apply_inference_dtype()
-        images, cam_mask, state, lang_ids, lang_mask = self._inputs(batch)
-        enc = self._encode_frames(images[:, -1:], cam_mask, state[:, -1:], lang_ids, lang_mask)
+        images, cam_mask, state, lang_ids, lang_mask = self.inputs(batch)
+        enc = self.encoder.encode(PolicyInputs(images[:, -1:], cam_mask, state[:, -1:], lang_ids, lang_mask))
         self._attach_env_state(enc, batch, last_only=True)
         t = torch.full((enc.cognitive.shape[0],), float(self._step), device=enc.cognitive.device)
         # bf16 fast path: retrieval, consolidation and imagination under autocast (fp32 weights and bank)
@@ -523,7 +425,8 @@ class SmolMemPolicy(PreTrainedPolicy):
             raise SmolMemError(f"{pretrained_name_or_path} was saved by a newer smolmem (checkpoint format "
                                f"{config.checkpoint_format}, this one reads {CHECKPOINT_FORMAT}): upgrade smolmem")
         kwargs.setdefault("load_world_model", False)  # its weights are in this checkpoint already
-        policy = super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
+        with prints_to_log(logger):  # LeRobot prints where it loads the weights from
+            policy = super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
         if config.cpu_threads:
             torch.set_num_threads(config.cpu_threads)
         return policy

@@ -3,7 +3,7 @@ tokens, or with `fine` the vision tower's stride-8 16x16 map) the things the ins
 tokens for the action expert.
 
 The frozen prefix says what each visual token shows, but the expert cannot regress a position from it:
-values carry no coordinates and the connector is frozen (docs/results.md, "Why PickPlace fails"). As a
+values carry no coordinates and the connector is frozen (notes/results-history.md, "Why PickPlace fails"). As a
 spatial softmax does (Levine et al.; LeRobot's Diffusion Policy), each keypoint takes a softmax over the
 grid cells and returns their expected (x, y); here its query is also conditioned on the instruction
 (attention over the last kept LM layer's values at the instruction tokens), so one keypoint can follow

@@ -115,7 +115,7 @@ def tables(policy) -> list[Row]:
     policy.eval()
     policy.reset()
     m, bb = policy.model, policy.model.backbone
-    images, cam_mask, state, ids, lang_mask = policy._inputs(example_batch(policy))
+    images, cam_mask, state, ids, lang_mask = policy.inputs(example_batch(policy))
     flat = images.flatten(0, 2)
     with torch.no_grad():
         feats = bb.vision_features(flat).reshape(1, len(policy.camera_keys), -1, bb.feature_dim)

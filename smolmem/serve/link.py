@@ -49,6 +49,12 @@ class LocalPolicy:
 RETRYABLE = (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED)
 
 
+def _server_busy(exc: grpc.RpcError) -> bool:
+    """gRPC's own refusal when a server has as many calls running as it takes (requests a robot gave up on are
+    still being computed): worth asking again shortly, unlike the server's own RESOURCE_EXHAUSTED refusals."""
+    return exc.code() == grpc.StatusCode.RESOURCE_EXHAUSTED and "Concurrent RPC limit" in (exc.details() or "")
+
+
 class RemotePolicy:
     """A session on a `smolmem serve` server."""
 
@@ -87,7 +93,7 @@ class RemotePolicy:
             return self._calls[name](request, timeout=self.timeout_s, metadata=self._metadata)
         except grpc.RpcError as exc:
             code = exc.code()
-            if code in RETRYABLE or code == grpc.StatusCode.NOT_FOUND:
+            if code in RETRYABLE or code == grpc.StatusCode.NOT_FOUND or _server_busy(exc):
                 raise
             raise SmolMemError(f"the policy server at {self.address} refused the request: {code.name}: "
                                f"{exc.details()}") from exc
@@ -161,6 +167,9 @@ class RemotePolicy:
                 if exc.code() == grpc.StatusCode.DEADLINE_EXCEEDED:
                     logger.warning("policy server: no reply to step %d in %.0f s; asking again", step, self.timeout_s)
                     continue  # the server drops what no one waits for, and answers a retry as the first try
+                if _server_busy(exc):
+                    time.sleep(0.05)  # it is still computing requests given up on: ask again once it has room
+                    continue
                 logger.warning("policy server: %s (%s); reconnecting", exc.code().name, exc.details())
                 self._connect()
                 self.spec = self._open()

@@ -18,6 +18,7 @@ import numpy as np
 
 from smolmem.errors import SmolMemError
 from smolmem.paths import write_atomic
+from smolmem.schema import motor_of
 
 SUFFIX = ".twin_alignment.json"
 
@@ -33,14 +34,14 @@ class TwinAlignment:
         if abs(gripper_open - gripper_closed) < 5:
             raise SmolMemError(f"the gripper read {gripper_closed:.1f} closed and {gripper_open:.1f} open: move it "
                                "fully closed, then fully open, when asked")
-        return cls({j.removesuffix(".pos"): -float(v) for j, v in zero_pose.items() if "gripper" not in j},
+        return cls({motor_of(j): -float(v) for j, v in zero_pose.items() if "gripper" not in j},
                    float(gripper_closed), float(gripper_open))
 
     def to_twin(self, values: dict[str, float]) -> dict[str, float]:
         """Real readings (keys `<motor>` or `<motor>.pos`) in the twin's frame."""
         out = {}
         for key, v in values.items():
-            motor = key.removesuffix(".pos")
+            motor = motor_of(key)
             if motor == "gripper":
                 out[key] = (v - self.gripper_closed) / (self.gripper_open - self.gripper_closed) * 100.0
             else:
@@ -50,7 +51,7 @@ class TwinAlignment:
     def to_real(self, values: dict[str, float]) -> dict[str, float]:
         out = {}
         for key, v in values.items():
-            motor = key.removesuffix(".pos")
+            motor = motor_of(key)
             if motor == "gripper":
                 out[key] = self.gripper_closed + v / 100.0 * (self.gripper_open - self.gripper_closed)
             else:
@@ -64,7 +65,7 @@ class TwinAlignment:
             if "gripper" in name:
                 out[:, j] = (out[:, j] - self.gripper_closed) / (self.gripper_open - self.gripper_closed) * 100.0
             else:
-                out[:, j] += self.offsets.get(str(name).removesuffix(".pos"), 0.0)
+                out[:, j] += self.offsets.get(motor_of(name), 0.0)
         return out
 
     def save(self, path: Path) -> Path:

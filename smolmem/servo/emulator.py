@@ -269,10 +269,14 @@ class BusServer:
                     data = os.read(master, 4096)
                 except OSError:
                     return
-                for p in parser.feed(data):
+                packets = parser.feed(data)
+                for i, p in enumerate(packets):
                     self.packets += 1
                     reply = self.handle(p)
-                    if reply:
+                    # A host that sent another packet has given up on this reply (on a real bus it would have come
+                    # within microseconds): sent now, it would be read as the answer to the next request.
+                    next_started = bytes(parser.buffer[:2]) == pr.HEADER
+                    if reply and i == len(packets) - 1 and not next_started and not _pending(master):
                         self._send(master, reply)
 
     def _send(self, master: int, data: bytes) -> None:
@@ -384,6 +388,9 @@ class ServoBus:
                                  name=f"servo-bus {self.port}")
         self._proc.start()
         child.close()
+        # one round trip: the bus is serving when the constructor returns, so a host's first packet does not wait
+        # on a process still starting (forking a large interpreter can take longer than the SDK's time-out)
+        self.request("packets")
 
     def __enter__(self) -> ServoBus:
         return self
@@ -424,6 +431,12 @@ class ServoBus:
         for fd in (self.master, self.slave):
             with contextlib.suppress(OSError):
                 os.close(fd)
+
+
+def _pending(fd: int) -> bool:
+    """Whether bytes are waiting to be read on `fd`."""
+    ready, _, _ = select.select([fd], [], [], 0)
+    return bool(ready)
 
 
 def _run_server(servos: dict[int, EmulatedServo], coupling: Coupling | None, master: int, conn) -> None:

@@ -8,14 +8,10 @@ from __future__ import annotations
 
 import gymnasium as gym
 
+from smolmem.schema import ROBOTS, env_id
 from smolmem.sim.tasks import TASKS
 
-ROBOTS = ("SO101", "SO100")
-
-
-def env_id(robot: str, task: str) -> str:
-    """The registered id, e.g. env_id("so101", "CueRecall") -> "smolmem/SO101CueRecall-v0"."""
-    return f"smolmem/{robot.upper()}{task}-v0"
+__all__ = ["env_id"]
 
 
 def _register() -> None:

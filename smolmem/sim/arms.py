@@ -15,10 +15,9 @@ import numpy as np
 
 from smolmem.errors import SmolMemError
 from smolmem.paths import data_dir
+from smolmem.schema import BODY_JOINTS, GRIPPER, MOTOR_NAMES
 
-MOTOR_NAMES: tuple[str, ...] = ("shoulder_pan", "shoulder_lift", "elbow_flex", "wrist_flex", "wrist_roll", "gripper")
-BODY_JOINTS = MOTOR_NAMES[:5]
-GRIPPER = "gripper"
+__all__ = ["BODY_JOINTS", "GRIPPER", "MOTOR_NAMES", "ArmSpec", "get_arm"]
 
 
 @dataclass(frozen=True)

@@ -5,8 +5,7 @@ gripper 0-100), and with `environment_state="layout"` or `"live"` the task's pri
 (float32[6], see `ENVIRONMENT_STATE_NAMES`: labels for perception, or an upper bound for a policy); action:
 float32[6] joint targets in the same units, as a real so10x_follower takes. `environment_state_noise=σ` (metres) offsets its
 object and goal (x, y) by a Gaussian draw per episode, as a perception error would (a constant bias, not jitter).
-`layout_perception=FOLDER` makes the "layout" what a trained perception sees in the first frame
-(`smolmem/perception`), so a policy that reads the layout runs on pixels alone.
+A trained perception's view of the layout wraps the twin from outside (`smolmem.perception.twin`).
 """
 
 from __future__ import annotations
@@ -18,11 +17,11 @@ import mujoco
 import numpy as np
 
 from smolmem.errors import SmolMemError
+from smolmem.schema import ENVIRONMENT_STATE_KINDS, ENVIRONMENT_STATE_NAMES, PLANAR
 from smolmem.sim.arms import MOTOR_NAMES, get_arm
 from smolmem.sim.randomization import AppearanceRandomizer, RandomizationConfig
 from smolmem.sim.scene import SIM_FPS, SUBSTEPS, compile_scene, new_scene_spec
 from smolmem.sim.tasks import TASKS, Task
-from smolmem.sim.tasks.base import ENVIRONMENT_STATE_KINDS, ENVIRONMENT_STATE_NAMES
 
 CAMERAS = ("top", "wrist")
 IMAGE_SIZES = (64, 96, 128, 160, 192, 224, 256)
@@ -37,7 +36,7 @@ class TwinEnv(gym.Env):
                  cameras: tuple[str, ...] | list[str] = CAMERAS, domain_randomization: bool = True,
                  render_mode: str = "rgb_array", max_episode_steps: int | None = None,
                  environment_state: str | None = None, environment_state_noise: float = 0.0,
-                 layout_perception: str | None = None, language_probe: str | None = None, **task_kwargs):
+                 language_probe: str | None = None, **task_kwargs):
         if task not in TASKS:
             raise SmolMemError(f"unknown task '{task}': choose one of {', '.join(TASKS)}")
         if image_size not in IMAGE_SIZES:
@@ -62,21 +61,8 @@ class TwinEnv(gym.Env):
         if environment_state_noise < 0 or (environment_state_noise and not environment_state):
             raise SmolMemError("environment_state_noise is a standard deviation in metres (>= 0) of the "
                                "environment state: it needs environment_state='layout' or 'live'")
-        if layout_perception and environment_state != "layout":
-            raise SmolMemError("a layout perception predicts the first frame's layout: it needs "
-                               f"environment_state='layout' (got {environment_state!r})")
         self.environment_state = environment_state
         self.environment_state_noise = environment_state_noise
-        self.perception = None
-        if layout_perception:
-            from smolmem.perception import LayoutPerception
-
-            self.perception = LayoutPerception.load(layout_perception)
-            unseen = [c for c in self.perception.config.cameras if c not in cameras]
-            if unseen or self.perception.config.image_size != image_size:
-                raise SmolMemError(f"the layout perception at {layout_perception} reads {self.perception.config.cameras}"
-                                   f" at {self.perception.config.image_size} px; this twin renders {list(cameras)} "
-                                   f"at {image_size} px")
         self._state_offset = np.zeros(len(ENVIRONMENT_STATE_NAMES), dtype=np.float32)
         self._layout: np.ndarray | None = None
 
@@ -133,12 +119,9 @@ class TwinEnv(gym.Env):
         self.step_count = 0
         if self.environment_state_noise:
             xy = np.random.default_rng(noise_seq).normal(0.0, self.environment_state_noise, 4)
-            self._state_offset[[0, 1, 4, 5]] = xy
+            self._state_offset[PLANAR] = xy
         mujoco.mj_forward(self.model, self.data)
-        if self.perception is not None:  # what a camera sees, instead of what the simulator knows
-            pixels = {c: self.render_camera(c) for c in self.perception.config.cameras}
-            self._layout = self.perception.predict(pixels, self.instruction)
-        elif self.environment_state == "layout":
+        if self.environment_state == "layout":
             self._layout = self.task_spec.environment_state(self.model, self.data)
         return self._observation(), self._info(False)
 

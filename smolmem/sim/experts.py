@@ -121,7 +121,7 @@ class PickPlaceExpert(WaypointExpert):
     def grasp_heading(cube_yaw: float) -> float:
         """The jaw heading that grasps the cube: its own yaw (drawn within ±45°), one smooth function of it. Not
         the heading of the four nearest the natural one (`grasp_yaw`): that jumps by 90° wherever the cube sits
-        45° off the natural heading, and policies imitated the jump as no turn at all (docs/results.md)."""
+        45° off the natural heading, and policies imitated the jump as no turn at all (notes/results-history.md)."""
         return float(cube_yaw)
 
     def plan(self) -> list[Waypoint]:

@@ -14,7 +14,6 @@ import json
 import logging
 import shutil
 import signal
-import tempfile
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -23,16 +22,16 @@ from pathlib import Path
 import gymnasium as gym
 
 from smolmem.errors import SmolMemError
-from smolmem.paths import write_atomic
+from smolmem.paths import preflight_folder, write_atomic
+from smolmem.schema import ENVIRONMENT_STATE_NAMES, MOTOR_FEATURES, environment_state_kind, environment_state_names
 from smolmem.sim import env_id
 from smolmem.sim.arms import MOTOR_NAMES, get_arm
 from smolmem.sim.experts import run_expert_episode
 from smolmem.sim.scene import SIM_FPS
-from smolmem.sim.tasks.base import ENVIRONMENT_STATE_NAMES, environment_state_kind, environment_state_names
 
 logger = logging.getLogger(__name__)
 
-MOTOR_FEATURE_NAMES = [f"{m}.pos" for m in MOTOR_NAMES]
+MOTOR_FEATURE_NAMES = MOTOR_FEATURES
 RECORD_STATE = "meta/smolmem_record.json"
 MIN_FREE_MB = 200
 
@@ -106,16 +105,7 @@ def check_output_root(root: Path, resume: bool) -> None:
         raise SmolMemError(f"dataset root {root} already exists: pass --resume to add episodes, or choose another --root")
     if resume and not (root / "meta" / "info.json").is_file():
         raise SmolMemError(f"--resume was given but {root} holds no LeRobot dataset (meta/info.json is missing)")
-    parent = root if root.exists() else root.parent
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=parent):
-            pass
-    except OSError as err:
-        raise SmolMemError(f"cannot write to {parent} ({err.strerror}): choose a --root in a folder you can write to") from err
-    free_mb = shutil.disk_usage(parent).free / 2**20
-    if free_mb < MIN_FREE_MB:
-        raise SmolMemError(f"only {free_mb:.0f} MB free at {parent}: free some space or choose another --root")
+    preflight_folder(root if root.exists() else root.parent, MIN_FREE_MB, "--root", "recording")
 
 
 def record_dataset(cfg: RecordConfig, progress: Callable[[int, int, bool], None] | None = None):

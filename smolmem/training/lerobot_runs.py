@@ -13,12 +13,13 @@ from collections.abc import Callable
 from pathlib import Path
 
 from smolmem.errors import SmolMemError
+from smolmem.training.policy_args import check_policy_args
+from smolmem.training.progress import read_progress
 
 logger = logging.getLogger(__name__)
 
 _STEP = re.compile(r"\bstep:(\d+(?:\.\d+)?)([KMB]?)\s.*?\bloss:([-+0-9.eE]+)")
 _SCALE = {"": 1, "K": 1_000, "M": 1_000_000, "B": 1_000_000_000}
-_PREFILL = re.compile(r"prefill: encoded (\d+)/(\d+) frames")
 
 
 def parse_loss_line(line: str) -> tuple[int, float] | None:
@@ -30,13 +31,14 @@ def parse_loss_line(line: str) -> tuple[int, float] | None:
 
 
 def read_loss_curve(log: Path) -> list[tuple[int, float]]:
-    if not Path(log).is_file():
-        return []
-    points = {}
-    for line in Path(log).read_text(errors="replace").splitlines():
-        parsed = parse_loss_line(line)
-        if parsed:
-            points[parsed[0]] = parsed[1]
+    """(step, loss) of a run: the child's progress lines (`progress.py`); a log without any (plain
+    lerobot-train, or a run started by an older smolmem) is read from LeRobot's metric lines."""
+    points = {int(r["step"]): float(r["loss"]) for r in read_progress(log) if "loss" in r}
+    if not points and Path(log).is_file():
+        for line in Path(log).read_text(errors="replace").splitlines():
+            parsed = parse_loss_line(line)
+            if parsed:
+                points[parsed[0]] = parsed[1]
     return sorted(points.items())
 
 
@@ -59,6 +61,7 @@ def run_lerobot_train(args: list[str], output_dir: Path, log: Path | None = None
     A run that stopped before its first checkpoint is started again from scratch; one with a checkpoint
     continues from it with LeRobot's `--resume=true`.
     """
+    check_policy_args(args)  # a misspelt --policy.* fails here, not in the child minutes later
     output_dir = Path(output_dir)
     checkpoint = last_checkpoint(output_dir)
     if checkpoint is not None:
@@ -106,7 +109,7 @@ def _report(log: Path, seen: int, progress: Callable[[int, float], None] | None,
         for step, loss in curve[seen:]:
             progress(step, loss)
     if note and not curve:  # before the first step: how far the frame encoding is
-        found = _PREFILL.findall(Path(log).read_text(errors="replace")) if Path(log).is_file() else []
-        if found:
-            note(f"encoding frames {found[-1][0]}/{found[-1][1]}")
+        encoded = [r for r in read_progress(log) if "prefill_done" in r]
+        if encoded:
+            note(f"encoding frames {encoded[-1]['prefill_done']}/{encoded[-1]['prefill_total']}")
     return len(curve)

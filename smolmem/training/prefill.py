@@ -33,6 +33,7 @@ from lerobot.datasets.video_utils import decode_video_frames
 
 from smolmem.errors import SmolMemError
 from smolmem.policy.frame_cache import load_prefix_items, save_prefix_items
+from smolmem.training import progress
 
 logger = logging.getLogger(__name__)
 
@@ -200,6 +201,7 @@ def prefill_for_training(policy: Any, dataset: Any, preprocessor: Callable[[dict
         if now - last[0] > 5 or done == total:
             last[0] = now
             logger.info(f"prefill: encoded {done}/{total} frames ({now - start:.0f} s)")
+            progress.report(prefill_done=done, prefill_total=total)
 
     cached = prefill_prefix_cache(policy, dataset, preprocessor, report)
     if cached >= needed:
@@ -252,6 +254,13 @@ def main() -> None:
             prefill_for_training(seen["policy"], seen["dataset"], pre)
         return pre, post
 
+    init_logging = lerobot_train.init_logging
+
+    def logging_with_progress(*args, **kwargs):  # it clears the root logger's handlers: add ours after it
+        init_logging(*args, **kwargs)
+        logging.getLogger().addHandler(progress.MetricsProgress())
+
+    lerobot_train.init_logging = logging_with_progress
     lerobot_train.make_train_eval_datasets, lerobot_train.make_policy = datasets, policy
     lerobot_train.make_pre_post_processors = processors
     try:

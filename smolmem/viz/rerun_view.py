@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from smolmem.sim.arms import MOTOR_NAMES
+from smolmem.schema import MOTOR_NAMES
 
 
 def log_episode(dataset, episode: int, save_path: Path | None = None, spawn: bool = False) -> Path | None:

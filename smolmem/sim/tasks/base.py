@@ -17,22 +17,6 @@ COLORS: dict[str, tuple[float, float, float]] = {
     "purple": (0.55, 0.2, 0.75),
     "orange": (1.0, 0.5, 0.05),
 }
-# The privileged `environment_state` every task reports (metres, radians, world frame): where the thing to act
-# on is and where it has to go. A policy that reads it is an upper bound for one that must see it.
-ENVIRONMENT_STATE_NAMES = ["object.x", "object.y", "object.z", "object.yaw", "goal.x", "goal.y"]
-# "layout": those values at the episode's first frame, held (what a perception of the first frame gives);
-# "live": read at every frame (tracking labels: the object moves once it is pushed or grasped).
-ENVIRONMENT_STATE_KINDS = ("layout", "live")
-
-
-def environment_state_names(kind: str) -> list[str]:
-    """The feature names a dataset records for a kind; they also tell a dataset's kind."""
-    return [f"{kind}.{n}" for n in ENVIRONMENT_STATE_NAMES]
-
-
-def environment_state_kind(names: list[str] | None) -> str | None:
-    """The kind a dataset's observation.environment_state names say (None if they say none)."""
-    return next((k for k in ENVIRONMENT_STATE_KINDS if list(names or []) == environment_state_names(k)), None)
 
 
 @dataclass
@@ -74,7 +58,9 @@ class Task(abc.ABC):
 
     @abc.abstractmethod
     def environment_state(self, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
-        """This step's privileged state, float32 in the order of `ENVIRONMENT_STATE_NAMES`."""
+        """This step's privileged state (metres, radians, world frame: where the thing to act on is and where
+        it has to go), float32 in `smolmem.schema.ENVIRONMENT_STATE_NAMES` order. A policy that reads it is an
+        upper bound for one that must see it."""
 
     @abc.abstractmethod
     def evaluate(self, model: mujoco.MjModel, data: mujoco.MjData, tcp: np.ndarray) -> tuple[bool, bool]:

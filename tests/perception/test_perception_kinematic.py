@@ -87,17 +87,13 @@ def _perception(tmp_path, size=64):
 
 
 def _policy_with_perception(tmp_path):
-    import sys
-    from pathlib import Path
     from types import SimpleNamespace
 
     import torch
     from lerobot.configs.types import FeatureType, PolicyFeature
+    from policy_batches import make_config
 
     from smolmem.policy.modeling_smolmem import SmolMemPolicy
-
-    sys.path.insert(0, str(Path(__file__).parent))
-    from test_policy import make_config
 
     config = make_config(use_environment_state=True, use_memory=False, use_world_model=False,
                          layout_perception_path=str(_perception(tmp_path)))
@@ -111,15 +107,11 @@ def _policy_with_perception(tmp_path):
 
 
 def test_one_checkpoint_perceives_the_layout_when_no_one_tells_it(tmp_path):
-    import sys
-    from pathlib import Path
 
     import torch
+    from policy_batches import frame_batch
 
     from smolmem.policy.modeling_smolmem import SmolMemPolicy
-
-    sys.path.insert(0, str(Path(__file__).parent))
-    from test_policy import frame_batch
 
     policy = _policy_with_perception(tmp_path).eval()
     assert policy.config.environment_state_kind == "kinematic" and policy.config.layout_perception
@@ -162,11 +154,8 @@ def test_one_checkpoint_perceives_the_layout_when_no_one_tells_it(tmp_path):
 
 
 def test_perceiving_needs_the_cameras_and_the_instruction(tmp_path):
-    import sys
-    from pathlib import Path
 
-    sys.path.insert(0, str(Path(__file__).parent))
-    from test_policy import frame_batch
+    from policy_batches import frame_batch
 
     policy = _policy_with_perception(tmp_path).eval()
     with pytest.raises(SmolMemError, match="instruction"):

@@ -74,29 +74,42 @@ def test_save_load_predicts_the_same_and_leaves_no_partial_folder(tmp_path):
 
 
 def test_the_twin_reads_the_layout_from_the_perception_not_the_simulator(tmp_path):
+    from smolmem.lerobot_plugins.env_config import SmolMemEnvConfig
+    from smolmem.perception.twin import PerceivedLayoutEnv
+
     model = small_perception()
     model.save(tmp_path / "model")
     truth = TwinEnv(task="PickPlace", image_size=64, environment_state="layout")
-    seen = TwinEnv(task="PickPlace", image_size=64, environment_state="layout", layout_perception=str(tmp_path / "model"))
+    seen = PerceivedLayoutEnv(TwinEnv(task="PickPlace", image_size=64, environment_state="layout"), tmp_path / "model")
     obs_truth, _ = truth.reset(seed=7)
     obs_seen, _ = seen.reset(seed=7)
     np.testing.assert_array_equal(obs_truth["pixels"]["top"], obs_seen["pixels"]["top"])  # the same episode
-    expected = model.predict({"top": obs_seen["pixels"]["top"]}, seen.instruction)
+    expected = model.predict({"top": obs_seen["pixels"]["top"]}, seen.unwrapped.instruction)
     np.testing.assert_allclose(obs_seen["environment_state"], expected, atol=1e-6)
     assert not np.allclose(obs_seen["environment_state"], obs_truth["environment_state"])
     for _ in range(3):
-        held = seen.step(seen.joint_positions())[0]["environment_state"]
+        held = seen.step(seen.unwrapped.joint_positions())[0]["environment_state"]
     np.testing.assert_array_equal(held, obs_seen["environment_state"])  # held, like the sim's layout
     with pytest.raises(SmolMemError, match="needs environment_state='layout'"):
-        TwinEnv(task="PickPlace", image_size=64, environment_state="live", layout_perception=str(tmp_path / "model"))
+        PerceivedLayoutEnv(TwinEnv(task="PickPlace", image_size=64, environment_state="live"), model)
+    with pytest.raises(SmolMemError, match="needs a twin made with"):
+        PerceivedLayoutEnv(TwinEnv(task="PickPlace", image_size=64), model)
     with pytest.raises(SmolMemError, match="at 64 px; this twin renders"):
-        TwinEnv(task="PickPlace", image_size=128, environment_state="layout",
-                layout_perception=str(tmp_path / "model"))
+        PerceivedLayoutEnv(TwinEnv(task="PickPlace", image_size=128, environment_state="layout"), model)
+    with pytest.raises(SmolMemError, match="a perception or a noise"):
+        PerceivedLayoutEnv(TwinEnv(task="PickPlace", image_size=64, environment_state="layout",
+                                   environment_state_noise=0.01), model)
+    # lerobot-eval's route: the env config wraps every twin it makes, and the simulator never loads the model
+    cfg = SmolMemEnvConfig(task="SO101PickPlace-v0", image_size=64, environment_state="layout",
+                           layout_perception=str(tmp_path / "model"))
+    vec = cfg.create_envs(n_envs=1)["smolmem"][0]
+    obs, _ = vec.reset(seed=[7])
+    np.testing.assert_allclose(obs["environment_state"][0], expected, atol=1e-6)
+    vec.close()
 
 
 def test_eval_refuses_a_perception_for_a_checkpoint_that_does_not_read_the_layout(tmp_path):
-    sys.path.insert(0, str(Path(__file__).parent))
-    from test_environment_state import env_state_config
+    from policy_batches import env_state_config
 
     from smolmem.evaluate.rollouts import EvalSpec, evaluate
     from smolmem.policy.modeling_smolmem import SmolMemPolicy

@@ -2,58 +2,11 @@
 
 import pytest
 import torch
-from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.utils.constants import OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS
+from policy_batches import CAMS, frame_batch, lang, make_config, make_policy, train_batch
 
 from smolmem.errors import SmolMemError
-from smolmem.policy.configuration_smolmem import SmolMemConfig
 from smolmem.policy.modeling_smolmem import SmolMemPolicy
-from smolmem.policy.tokenizer import ByteTokenizer
-
-CAMS = ("observation.images.top", "observation.images.wrist")
-
-
-def make_config(**kw) -> SmolMemConfig:
-    cfg = {"backbone": "tiny", "chunk_size": 10, "n_action_steps": 5, "memory_group_size": 3, "memory_group_stride": 2,
-               "memory_dim": 32, "memory_heads": 2, "world_model_dim": 32, "world_model_layers": 1, "world_model_horizon": 4,
-               "memory_capacity": 4, "device": "cpu", "push_to_hub": False}
-    cfg.update(kw)
-    config = SmolMemConfig(**cfg)
-    config.input_features = {k: PolicyFeature(FeatureType.VISUAL, (3, 64, 64)) for k in CAMS}
-    config.input_features["observation.state"] = PolicyFeature(FeatureType.STATE, (6,))
-    config.output_features = {"action": PolicyFeature(FeatureType.ACTION, (6,))}
-    return config
-
-
-def make_policy(**kw) -> SmolMemPolicy:
-    torch.manual_seed(0)
-    return SmolMemPolicy(make_config(**kw))
-
-
-def lang(b=2, text="touch the spot that lit up\n"):
-    t = ByteTokenizer()([text] * b, max_length=48, padding="longest")
-    return {OBS_LANGUAGE_TOKENS: t["input_ids"], OBS_LANGUAGE_ATTENTION_MASK: t["attention_mask"]}
-
-
-def train_batch(policy, b=2, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    cfg = policy.config
-    frames = len(cfg.group_offsets)
-    n_act = len(cfg.action_delta_indices)
-    batch = {k: torch.rand(b, frames, 3, 64, 64, generator=g) for k in CAMS}
-    batch["observation.state"] = torch.randn(b, frames, 6, generator=g)
-    batch["action"] = torch.randn(b, n_act, 6, generator=g)
-    batch["action_is_pad"] = torch.zeros(b, n_act, dtype=torch.bool)
-    batch["observation.state_is_pad"] = torch.zeros(b, frames, dtype=torch.bool)
-    batch["frame_index"] = torch.tensor([10, 20])[:b]
-    return {**batch, **lang(b)}
-
-
-def frame_batch(b=1, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    batch = {k: torch.rand(b, 3, 64, 64, generator=g) for k in CAMS}
-    batch["observation.state"] = torch.randn(b, 6, generator=g)
-    return {**batch, **lang(b)}
 
 
 def test_training_and_inference_shapes():
@@ -125,7 +78,7 @@ def test_one_expert_pass_over_the_group_gives_each_frame_the_loss_of_a_frame_by_
 
     cfg, model = policy.config, policy.model
     offsets, g = cfg.group_offsets, len(cfg.group_offsets)
-    enc = policy._encode_frames(*policy._inputs(batch))
+    enc = policy.encoder.encode(policy.inputs(batch))
     bank, rows, expected = BankState(), torch.arange(2) * g, []
     for i, off in enumerate(offsets):
         enc_i = select_frames(enc, rows + i)
@@ -339,7 +292,7 @@ def test_vision_feature_cache_reuses_frames_and_keeps_the_loss(monkeypatch):
     monkeypatch.setattr(policy.model.backbone, "vision_features", lambda x: calls.append(x.shape[0]) or original(x))
     torch.manual_seed(1)
     first, _ = policy.forward(batch)
-    assert calls == [2 * 3 * 2] and len(policy._feature_cache) == 6  # 2 samples x 3 frames, 2 cameras each
+    assert calls == [2 * 3 * 2] and len(policy.encoder.feature_cache) == 6  # 2 samples x 3 frames, 2 cameras each
     torch.manual_seed(1)
     second, _ = policy.forward(batch)
     assert calls == [12]  # all frames came from the cache
@@ -384,7 +337,7 @@ def test_frozen_connector_caches_whole_prefixes_and_keeps_the_loss(monkeypatch):
     monkeypatch.setattr(first_layer, "forward", lambda *a, **k: calls.append(1) or original(*a, **k))
     torch.manual_seed(1)
     first, _ = policy.forward(batch)
-    assert len(calls) == 1 and len(policy._prefix_cache) == 6  # 2 samples x 3 frames, one LM pass
+    assert len(calls) == 1 and len(policy.prefix_cache) == 6  # 2 samples x 3 frames, one LM pass
     torch.manual_seed(1)
     second, _ = policy.forward(batch)
     assert len(calls) == 1  # the language model did not run again

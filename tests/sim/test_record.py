@@ -65,17 +65,24 @@ def test_resume_continues_the_seed_sequence(tmp_path, commit_every):
     np.testing.assert_allclose(np.stack(a), np.stack(b), atol=1e-5)  # same data as an uninterrupted run
 
 
-def test_ctrl_c_keeps_finished_episodes(tmp_path):
+def _sigint_ignored_as_in_the_background() -> None:
+    """What a shell does for `smolmem sim record ... &`: the command starts with SIGINT ignored."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+@pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGTERM], ids=["kill -INT", "kill"])
+def test_a_stopped_recording_keeps_finished_episodes_even_when_started_in_the_background(tmp_path, stop):
     root = tmp_path / "ds"
-    proc = subprocess.Popen([sys.executable, "-m", "smolmem.cli.main", "sim", "record", "--task", "CueRecall",
+    proc = subprocess.Popen([str(Path(sys.executable).parent / "smolmem"), "sim", "record", "--task", "CueRecall",
                              "--episodes", "30", "--repo-id", "local/c", "--root", str(root), "--image-size", "64"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, preexec_fn=_sigint_as_in_a_terminal)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            preexec_fn=_sigint_ignored_as_in_the_background)
     first_video = Path("videos/observation.images.top/chunk-000/file-000.mp4")
     deadline = time.time() + 240
     while time.time() < deadline and not any((r / first_video).exists() for r in (root, tmp_path / "ds.partial")):
         time.sleep(0.2)
     time.sleep(1.0)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(stop)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err.decode()[-2000:]
     assert "--resume" in err.decode()
@@ -129,7 +136,7 @@ def test_package_data_ships_in_the_wheel(tmp_path):
     """A wheel (not only an editable checkout) carries the MJCF the twins load."""
     import zipfile
 
-    repo = Path(__file__).resolve().parents[1]
+    repo = Path(__file__).resolve().parents[2]
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w",
                     str(tmp_path), str(repo)], check=True, env={**os.environ, "PIP_CONSTRAINT": ""})
     wheel = next(tmp_path.glob("smolmem-*.whl"))

@@ -42,6 +42,10 @@ def test_quick_demo_resumes_after_interruption_and_writes_a_consistent_report(tm
 
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=1200)
     assert done.returncode == 0, done.stderr[-3000:]
+    console = done.stdout + done.stderr  # smolmem's own lines: no library chatter from any process it spawned
+    for chatter in ("Map:", "[mp4 @", "Starting second pass", "Svt[info]", "Loading checkpoint shards",
+                    "Loaded pretrained weights", "Loading weights from local directory"):
+        assert chatter not in console, f"{chatter!r} on the console:\n{console[-2000:]}"
     after = _stages(out)
     assert after["record"] == before["record"] and after["world_model"] == before["world_model"]  # not redone
     for name in ("report.md", "results.json", "plots/success.png", "plots/loss.png", "rollouts.mp4"):
@@ -49,6 +53,7 @@ def test_quick_demo_resumes_after_interruption_and_writes_a_consistent_report(tm
     assert list((out / "eval" / "smolmem" / "CueRecall" / "rerun").glob("*.rrd"))
     # memory on encoded every frame before its first step; memory off (same frozen parts) read them back
     assert "prefill: all" in (out / "train" / "smolmem.log").read_text()
+    assert '{"step": ' in (out / "train" / "smolmem.log").read_text()  # the child's structured progress lines
     assert "prefill: read" in (out / "train" / "memory_off.log").read_text()
     assert not (out / "prefix_cache").exists()  # ~245 KB per frame, removed once both variants are trained
 
@@ -108,7 +113,7 @@ def test_demo_refuses_to_mix_settings_in_one_folder(tmp_path):
 def test_budget_scales_the_plans_time_model_not_a_run():
     """The plan's sizes and its time model, on a faked bf16 machine (the time model is constants measured on
     one: this checks the arithmetic, not a run)."""
-    from test_numerics import AMX_XEON
+    from cpu_reports import AMX_XEON
 
     from smolmem.demo.plan import plan_for
     from smolmem.errors import SmolMemError
@@ -131,7 +136,7 @@ def test_budget_scales_the_plans_time_model_not_a_run():
 
 
 def test_plan_on_a_faked_avx2_machine_uses_its_fp32_time_model():
-    from test_numerics import AMX_XEON, ZEN3
+    from cpu_reports import AMX_XEON, ZEN3
 
     from smolmem.demo.plan import plan_for
 
@@ -147,7 +152,7 @@ def test_plan_on_a_faked_avx2_machine_uses_its_fp32_time_model():
 
 
 def test_a_demo_resumes_on_a_machine_with_another_numeric_path(tmp_path):
-    from test_numerics import AMX_XEON, ZEN3
+    from cpu_reports import AMX_XEON, ZEN3
 
     from smolmem.demo.pipeline import Demo
     from smolmem.demo.plan import plan_for
@@ -173,7 +178,7 @@ def test_demo_steps_option_sets_the_plan_and_rejects_nonsense(tmp_path, capsys, 
 def test_a_failing_background_recording_says_what_failed_and_how_to_resume(tmp_path):
     """The PickPlace dataset records in a second process beside the CueRecall one: its failure must reach the
     user as one clear message, not a child's traceback."""
-    from smolmem.demo.pipeline import BackgroundRecording
+    from smolmem.demo.recording import BackgroundRecording
     from smolmem.errors import SmolMemError
     from smolmem.sim.record import RecordConfig
 
@@ -183,3 +188,21 @@ def test_a_failing_background_recording_says_what_failed_and_how_to_resume(tmp_p
     recording = BackgroundRecording(cfg, "recording")
     with pytest.raises(SmolMemError, match=r"recording the PickPlace demonstrations .* failed .*cannot write.*re-run"):
         recording.wait()
+
+
+def test_stage_records_name_their_evaluation_and_old_state_files_still_read(tmp_path):
+    from smolmem.demo.layout import RunLayout, eval_of, eval_stage, train_stage
+    from smolmem.demo.report import collect_results
+
+    layout = RunLayout(tmp_path)
+    assert layout.checkpoint("memory_off") == tmp_path / "train" / "memory_off" / "checkpoints" / "last" / \
+        "pretrained_model"
+    assert train_stage("world_model") == "world_model" and train_stage("smolmem") == "train_smolmem"
+    summary = {"n": 10, "successes": 7, "pc_success": 70.0, "ci95": [40.0, 89.0], "seconds": 3.0}
+    state = {"stages": {eval_stage("memory_off", "CueRecall"): {"variant": "memory_off", "task": "CueRecall",
+                                                                **summary},
+                        "eval_smolmem_wm_PickPlace": summary,  # written before records named it
+                        "train_smolmem": {"seconds": 1.0, "steps": 5}}}
+    assert eval_of("train_smolmem", {}) is None
+    rows = {(r["variant"], r["task"]) for r in collect_results(tmp_path, state)["rows"]}
+    assert rows == {("memory_off", "CueRecall"), ("smolmem_wm", "PickPlace")}

@@ -36,5 +36,5 @@ def test_memory_timesteps_and_frame_cache_survive_lerobots_preprocessor(cue_data
     assert seen == expected
     # keys are dataset indices; frames before the episode start share the first frame's key
     first = int(raw["index"][0] - raw["frame_index"][0])
-    assert set(policy._feature_cache.items) == {max(first, int(raw["index"][j]) + off)
+    assert set(policy.encoder.feature_cache.items) == {max(first, int(raw["index"][j]) + off)
                                                  for j in range(2) for off in policy.config.group_offsets}

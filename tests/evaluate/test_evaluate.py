@@ -84,6 +84,7 @@ def test_smolmem_eval_agrees_with_lerobot_eval(tiny_smolmem, tmp_path):
                            "--episodes", str(n), "--seed", str(seed), "--workers", "1", "--videos", "2",
                            "--image-size", "64", "--output", str(ours)], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "Loading weights" not in proc.stdout + proc.stderr  # LeRobot's print goes to the log, not the console
     theirs = tmp_path / "theirs"
     proc = subprocess.run([str(BIN / "lerobot-eval"), f"--policy.path={tiny_smolmem}", "--env.type=smolmem",
                            "--env.task=SO101PickPlace-v0", "--env.image_size=64", f"--eval.n_episodes={n}",

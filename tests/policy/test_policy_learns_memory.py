@@ -7,7 +7,7 @@ carries no information and it stays near chance.
 
 import pytest
 import torch
-from test_policy import CAMS, lang, make_policy
+from policy_batches import CAMS, lang, make_policy
 
 from smolmem.policy.memory import BankState
 from smolmem.policy.modeling_smolmem import select_frames
@@ -45,8 +45,7 @@ def accuracy(policy, reference_cfg, b=30):
     batch = last_frames(policy, batch)
     policy.eval()
     with torch.no_grad():
-        images, cm, st, ids, lm = policy._inputs(batch)
-        enc = policy._encode_frames(images, cm, st, ids, lm)
+        enc = policy.encoder.encode(policy.inputs(batch))
         g = len(policy.config.group_offsets)
         bank = BankState()
         for i, off in enumerate(policy.config.group_offsets):

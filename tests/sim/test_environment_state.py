@@ -9,15 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.utils.constants import OBS_ENV_STATE
+from policy_batches import env_state_config, frame_batch, make_config, train_batch
 
 from smolmem.errors import SmolMemError
+from smolmem.schema import ENVIRONMENT_STATE_NAMES, environment_state_kind, environment_state_names
 from smolmem.sim.env import TwinEnv
-from smolmem.sim.tasks.base import ENVIRONMENT_STATE_NAMES, environment_state_kind, environment_state_names
-
-sys.path.insert(0, str(Path(__file__).parent))
-from test_policy import frame_batch, make_config, train_batch  # noqa: E402
 
 BIN = Path(sys.executable).parent
 
@@ -71,12 +68,6 @@ def test_state_noise_is_a_per_episode_offset_that_leaves_the_layout_alone():
     assert 0.01 < np.std(offsets) < 0.03  # about the asked 2 cm
     with pytest.raises(SmolMemError, match="needs environment_state='layout' or 'live'"):
         TwinEnv(task="PickPlace", image_size=64, environment_state_noise=0.01)
-
-
-def env_state_config(**kw):
-    config = make_config(use_memory=False, use_world_model=False, **kw)
-    config.input_features[OBS_ENV_STATE] = PolicyFeature(FeatureType.ENV, (len(ENVIRONMENT_STATE_NAMES),))
-    return config
 
 
 def test_the_policy_reads_the_state_only_when_asked_and_it_changes_the_actions(tmp_path):

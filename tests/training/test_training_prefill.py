@@ -63,7 +63,7 @@ def test_prefilled_frames_give_the_losses_of_frames_decoded_by_the_data_loader(c
     expected = _loss(lazy, pre(with_images))
     got = _loss(prefilled, pre(without))
     assert torch.allclose(got, expected, atol=1e-5)
-    assert len(lazy._prefix_cache) < ds.num_frames  # the lazy policy encoded only the frames it drew
+    assert len(lazy.prefix_cache) < ds.num_frames  # the lazy policy encoded only the frames it drew
 
 
 def test_caching_every_other_frame_keeps_half_and_trains_on_the_frame_before(cue_dataset):
@@ -199,3 +199,30 @@ def test_freed_memory_is_kept_where_glibc_allows_it():
 
     assert keep_freed_memory() is (platform.system() == "Linux" and platform.libc_ver()[0] == "glibc")
     assert keep_freed_memory() is keep_freed_memory()  # once, then a no-op
+
+
+def test_the_training_child_reports_steps_and_losses_as_structured_lines(tmp_path, capsys):
+    """lerobot-train's metric records become progress lines; the parent reads them, not LeRobot's text."""
+    import logging
+
+    from lerobot.utils.logging_utils import AverageMeter, MetricsTracker
+
+    from smolmem.training.lerobot_runs import read_loss_curve
+    from smolmem.training.progress import PREFIX, MetricsProgress, report
+
+    tracker = MetricsTracker(8, 1000, 10, {"loss": AverageMeter("loss", ":.3f")}, initial_step=1249)
+    tracker.loss = 0.25
+    tracker.step()
+    log = logging.getLogger("lerobot-train-like")
+    log.addHandler(MetricsProgress())
+    log.propagate = False
+    log.warning(tracker)
+    log.warning("not a metric record")
+    report(prefill_done=3, prefill_total=9)
+    lines = capsys.readouterr().out.splitlines()
+    assert lines == [f'{PREFIX}{{"step": 1250, "loss": 0.25}}', f'{PREFIX}{{"prefill_done": 3, "prefill_total": 9}}']
+    file = tmp_path / "run.log"
+    file.write_text("INFO step:1K smpl:8K loss:0.900\n" + "\n".join(lines) + "\n")
+    assert read_loss_curve(file) == [(1250, 0.25)]  # the structured line wins over LeRobot's rounded text
+    (tmp_path / "old.log").write_text("INFO step:1K smpl:8K loss:0.900\n")
+    assert read_loss_curve(tmp_path / "old.log") == [(1000, 0.9)]  # a log from before the progress lines

@@ -7,15 +7,13 @@ import logging
 
 import pytest
 import torch
-from test_policy import frame_batch, make_policy
+from cpu_reports import AMX_XEON, ZEN3
+from policy_batches import frame_batch, make_policy
 
 from smolmem.errors import SmolMemError
 from smolmem.numerics import cpu as numerics
 from smolmem.numerics.cpu import CpuReport, choose_path, detect_cpu, resolve_dtype, warn_slow_bf16
 
-AMX_XEON = CpuReport(model="Intel(R) Xeon(R) Platinum 8488C", arch="x86_64", cores=2,
-                     flags=("avx2", "fma", "avx512f", "avx512_bf16", "amx_tile", "amx_bf16"), torch_capability="AVX512")
-ZEN3 = CpuReport(model="AMD EPYC 7B13", arch="x86_64", cores=2, flags=("avx2", "fma"), torch_capability="AVX2")
 HELD_XEON = CpuReport(model=AMX_XEON.model, arch="x86_64", cores=2, flags=AMX_XEON.flags, torch_capability="AVX2",
                       held_to="ONEDNN_MAX_CPU_ISA=AVX2")
 ARM_BF16 = CpuReport(model="Neoverse-V1", arch="aarch64", cores=4, flags=("asimd", "asimddp", "bf16", "i8mm"),
@@ -104,9 +102,9 @@ def test_prefix_cache_written_in_bf16_reads_back_on_an_fp32_path(tmp_path):
     from smolmem.policy.frame_cache import load_prefix_items, pack_prefix, save_prefix_items, unpack_prefix
 
     policy = make_policy(use_world_model=False).eval()
-    inputs = policy._inputs(frame_batch())
+    inputs = policy.inputs(frame_batch())
     with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):  # as a bf16 machine encodes it
-        enc = policy._encode_frames(*inputs)
+        enc = policy.encoder.encode(inputs)
     save_prefix_items(dict(enumerate(pack_prefix(enc))), tmp_path / "prefix.safetensors", {"fingerprint": "x"})
     items, meta = load_prefix_items(tmp_path / "prefix.safetensors")
     back = unpack_prefix([items[0]], torch.float32)  # an fp32 machine's language-model dtype

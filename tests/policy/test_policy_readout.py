@@ -1,17 +1,13 @@
 """The spatial readout: keypoints that find what the instruction names, and a policy that keeps its other parts."""
 
-import sys
-from pathlib import Path
 
 import pytest
 import torch
+from policy_batches import frame_batch, make_config, make_policy, train_batch
 from torch import Tensor
 
 from smolmem.policy.backbone import TOKENS_PER_FRAME, PrefixEncoding
 from smolmem.policy.readout import SpatialReadout, grid_coordinates
-
-sys.path.insert(0, str(Path(__file__).parent))
-from test_policy import frame_batch, make_config, make_policy, train_batch  # noqa: E402
 
 FEATURES, LANG_HEADS, HEAD_DIM = 16, 2, 8
 
@@ -99,7 +95,7 @@ def test_the_stride_8_grid_is_encoded_cached_saved_and_read_by_the_keypoints(tmp
                          cache_vision_features=True, freeze_connector=True)
     assert policy.model.readout.coords.shape == (256, 2)  # 16x16 cells
     batch = train_batch(policy)
-    enc = policy._encode_frames(*policy._inputs(batch))
+    enc = policy.encoder.encode(policy.inputs(batch))
     assert enc.fine_features.shape[1:] == (2, 256, 16)  # two cameras, 16x16 cells of the tower's first stage
     items = pack_prefix(enc)
     save_prefix_items(dict(enumerate(items)), tmp_path / "p.safetensors", {"fingerprint": "x"})

@@ -1,0 +1,100 @@
+"""The results-table generator: numbers from eval JSON, 'not run' for missing cells, authors' text kept."""
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from smolmem.evaluate.results_table import (
+    BEGIN,
+    END,
+    HEADLINE_BEGIN,
+    HEADLINE_END,
+    headline_rows,
+    load_rows,
+    render_headline,
+    render_table,
+    update_markdown,
+)
+
+
+def _eval_info(path, task, label, successes):
+    path.mkdir(parents=True)
+    info = {"task": task, "policy": f"/runs/{label}/checkpoints/last/pretrained_model",
+            "seeds": [100000, 100000 + len(successes)],
+            "per_episode": [{"seed": 100000 + i, "success": s} for i, s in enumerate(successes)],
+            "spec": {"label": label}}
+    (path / "eval_info.json").write_text(json.dumps(info))
+
+
+def test_table_from_eval_json_and_markdown_update(tmp_path):
+    _eval_info(tmp_path / "a", "SO101CueRecall-v0", "smolmem", [True] * 8 + [False] * 2)
+    _eval_info(tmp_path / "b", "SO101CueRecall-v0", "memory_off", [True] * 3 + [False] * 7)
+    _eval_info(tmp_path / "c", "SO101PickPlace-v0", "smolmem", [True] * 5 + [False] * 5)
+    rows, training = load_rows([tmp_path])
+    table = render_table(rows, training, ["smolmem", "memory_off", "act"])
+    lines = table.splitlines()
+    assert lines[0] == "| task | smolmem | memory_off | act |"
+    pick = next(line for line in lines if "PickPlace" in line)
+    cue = next(line for line in lines if "CueRecall" in line)
+    assert lines.index(pick) < lines.index(cue)  # PickPlace, CueRecall, Conveyor order
+    assert "80% (8/10; 49–94)" in cue and "30% (3/10; 11–60)" in cue and cue.endswith("not run |")
+    assert "50% (5/10; 24–76)" in pick and pick.count("not run") == 2
+    conveyor = next(line for line in lines if "Conveyor" in line)
+    assert conveyor.count("not run") == 3  # every task has a row, measured or not
+    doc = tmp_path / "results.md"
+    doc.write_text(f"# Results\n\nOur words before.\n\n{BEGIN}\nold table\n{END}\n\nOur words after.\n")
+    update_markdown(doc, table)
+    text = doc.read_text()
+    assert "old table" not in text and "Our words before." in text and "Our words after." in text
+    assert text.count(BEGIN) == 1 and "8/10" in text
+
+
+REPO = Path(__file__).resolve().parents[2]
+RESULTS = REPO / "benchmarks" / "results"
+
+
+def _fractions_in(value, found: set) -> None:
+    if isinstance(value, dict):
+        if isinstance(value.get("successes"), int) and isinstance(value.get("n"), int):
+            found.add((value["successes"], value["n"]))
+        for v in value.values():
+            _fractions_in(v, found)
+    elif isinstance(value, list):
+        for v in value:
+            _fractions_in(v, found)
+
+
+def test_results_page_headline_is_the_stored_results():
+    """docs/results.md's headline is exactly what benchmarks/results renders: nobody edits a number by hand."""
+    page = (REPO / "docs" / "results.md").read_text()
+    generated = page.split(HEADLINE_BEGIN, 1)[1].split(HEADLINE_END, 1)[0].strip()
+    assert generated == render_headline(RESULTS / "headline.json"), \
+        "docs/results.md is stale: run .venv/bin/smolmem results --headline"
+    rows = headline_rows(RESULTS / "headline.json")
+    assert {r["block"] for r in rows} == {"test", "validation"}
+    assert all(r["cpu"] != "not recorded" for r in rows)
+
+
+@pytest.mark.parametrize("page", ["docs/results.md", "README.md", "recipes/README.md"])
+def test_every_success_fraction_on_a_page_is_in_a_stored_result(page):
+    found: set = set()
+    for file in RESULTS.glob("*.json"):
+        _fractions_in(json.loads(file.read_text()), found)
+    fractions = {(int(k), int(n)) for k, n in re.findall(r"\b(\d+)/(\d+)\b", (REPO / page).read_text())}
+    assert fractions, f"{page} quotes no success fraction: the check would prove nothing"
+    assert fractions <= found, f"{page} quotes fractions in no benchmarks/results JSON: {sorted(fractions - found)}"
+
+
+def test_headline_row_that_matches_nothing_names_itself(tmp_path):
+    (tmp_path / "r.json").write_text(json.dumps({"rows": [{"name": "a", "n": 10, "successes": 7, "block": "test",
+                                                             "seeds": [1, 11]}]}))
+    spec = {"rows": [{"task": "T", "route": "my route", "source": "r.json", "match": {"name": "b"}, "reproduce": "x"}]}
+    (tmp_path / "headline.json").write_text(json.dumps(spec))
+    with pytest.raises(ValueError, match="my route.*0 rows"):
+        headline_rows(tmp_path / "headline.json")
+    spec["rows"][0]["match"] = {"name": "a"}
+    (tmp_path / "headline.json").write_text(json.dumps(spec))
+    table = render_headline(tmp_path / "headline.json")
+    assert "**7/10 = 70%**" in table and "Test blocks" in table and "Validation" not in table
