@@ -22,6 +22,7 @@ PLANAR: list[int] = [OBJECT_X, OBJECT_Y, GOAL_X, GOAL_Y]
 
 LAYOUT, LIVE, KINEMATIC = "layout", "live", "kinematic"
 ENVIRONMENT_STATE_KINDS = (LAYOUT, LIVE)  # what a twin records; KINEMATIC labels come from a recording
+OFF = "off"  # an evaluation that withholds the state from a checkpoint trained on it (refused, with the fix)
 
 
 def environment_state_names(kind: str) -> list[str]:
@@ -61,6 +62,7 @@ def motor_of(feature: str) -> str:
 MOTOR_FEATURES: list[str] = [motor_feature(m) for m in MOTOR_NAMES]
 
 GYM_NAMESPACE = "smolmem"
+PERCEIVED_TWIN_ID = f"{GYM_NAMESPACE}/Perceived-v0"  # a twin told what a perception sees (perception/twin.py)
 ROBOTS = ("SO101", "SO100")
 
 

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from smolmem.errors import SmolMemError
+from smolmem.schema import ENVIRONMENT_STATE_KINDS, LAYOUT
 
 
 def add_parser(sub) -> None:
@@ -29,7 +30,7 @@ def add_parser(sub) -> None:
     rec.add_argument("--cue-cycle", action="store_true",
                      help="CueRecall: record each layout K times, cueing each spot once, so only the cue tells the "
                           "target (layouts use seeds SEED, SEED+1, ...)")
-    rec.add_argument("--environment-state", nargs="?", const="layout", choices=("layout", "live"), default=None,
+    rec.add_argument("--environment-state", nargs="?", const=LAYOUT, choices=ENVIRONMENT_STATE_KINDS, default=None,
                      help="also record the sim's privileged observation.environment_state (object and goal "
                           "position): 'layout' (the default: held from the first frame; a policy's upper bound) or "
                           "'live' (every frame; labels for perception). LeRobot's ACT and Diffusion take it as an "

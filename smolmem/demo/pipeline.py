@@ -26,7 +26,7 @@ from smolmem.demo.plan import PERCEIVED, VARIANTS, DemoPlan
 from smolmem.demo.recording import BackgroundRecording
 from smolmem.errors import SmolMemError
 from smolmem.paths import preflight_folder, write_atomic
-from smolmem.schema import task_id
+from smolmem.schema import LAYOUT, task_id
 from smolmem.training.policy_args import policy_args, train_args
 from smolmem.training.presets import preset_args
 
@@ -104,7 +104,7 @@ class Demo:
             return None
         root = self.layout.dataset_pick_place
         cfg = RecordConfig(repo_id=PERCEIVED_REPO_ID, root=root, task="PickPlace", episodes=self.plan.perceived_episodes,
-                           environment_state="layout", resume=(root / "meta" / "info.json").is_file())
+                           environment_state=LAYOUT, resume=(root / "meta" / "info.json").is_file())
         return BackgroundRecording(cfg, "1/4 recording PickPlace told the layout")
 
     def finish_recording(self, other: BackgroundRecording | None) -> None:

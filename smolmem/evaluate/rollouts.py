@@ -26,6 +26,7 @@ from smolmem.errors import SmolMemError
 from smolmem.evaluate.stats import success_summary
 from smolmem.paths import write_atomic
 from smolmem.policy.checkpoint import has_memory, load_policy_config, memory_gate, perceives_layout
+from smolmem.schema import LAYOUT, LIVE, OFF
 
 logger = logging.getLogger(__name__)
 
@@ -47,7 +48,7 @@ class EvalSpec:
     image_size: int | None = None  # None: the checkpoint's image size
     cameras: list[str] | None = None  # None: the checkpoint's twin cameras (top, wrist), else both
     rename_map: dict[str, str] = field(default_factory=dict)
-    environment_state: str | None = None  # "layout", "live" or "off"; None: what the checkpoint reads (or off)
+    environment_state: str | None = None  # LAYOUT, LIVE or OFF (schema); None: what the checkpoint reads
     environment_state_noise: float = 0.0  # metres: a per-episode error of that state (how precise must perception be)
     layout_perception: str | None = None  # a perception model folder whose first-frame prediction is the layout
     policy_overrides: dict = field(default_factory=dict)  # e.g. {"inference_dtype": "bfloat16"}
@@ -62,7 +63,7 @@ def env_config(spec: EvalSpec):
     from smolmem.sim.env import CAMERAS
 
     return SmolMemEnvConfig(task=spec.task, image_size=spec.image_size or 128, cameras=list(spec.cameras or CAMERAS),
-                            environment_state=spec.environment_state if spec.environment_state != "off" else None,
+                            environment_state=spec.environment_state if spec.environment_state != OFF else None,
                             environment_state_noise=spec.environment_state_noise,
                             layout_perception=str(spec.layout_perception) if spec.layout_perception else None,
                             language_probe=spec.language_probe)
@@ -84,7 +85,7 @@ def resolve_inputs(spec: EvalSpec, policy_cfg) -> EvalSpec:
     env_state = spec.environment_state
     if (env_state is None and "observation.environment_state" in policy_cfg.input_features
             and not perceives_layout(policy_cfg)):
-        env_state = getattr(policy_cfg, "environment_state_kind", None) or "live"
+        env_state = getattr(policy_cfg, "environment_state_kind", None) or LIVE
     return replace(spec, cameras=cams, image_size=size, environment_state=env_state)
 
 
@@ -250,7 +251,7 @@ def evaluate(spec: EvalSpec, progress: Callable[[dict], None] | None = None) -> 
     if spec.environment_state_noise and not spec.environment_state:
         raise SmolMemError("a state noise applies to a checkpoint that reads the sim's observation.environment_state "
                            "(--policy.use_environment_state=true); this one does not")
-    if spec.layout_perception and spec.environment_state != "layout":
+    if spec.layout_perception and spec.environment_state != LAYOUT:
         raise SmolMemError("--perception predicts the first frame's layout, for a checkpoint trained on "
                            "`--environment-state layout` data; this one reads "
                            f"{spec.environment_state or 'no environment state'}")

@@ -8,7 +8,7 @@ from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 
-from smolmem.schema import ENVIRONMENT_STATE_NAMES, GYM_NAMESPACE, MOTOR_NAMES
+from smolmem.schema import ENVIRONMENT_STATE_NAMES, GYM_NAMESPACE, MOTOR_NAMES, PERCEIVED_TWIN_ID
 
 
 @EnvConfig.register_subclass("smolmem")
@@ -52,10 +52,15 @@ class SmolMemEnvConfig(EnvConfig):
 
     @property
     def package_name(self) -> str:
-        return "smolmem.sim"
+        return "smolmem.perception.twin" if self.layout_perception else "smolmem.sim"
 
     @property
     def gym_id(self) -> str:
+        # with a perception, LeRobot's create_envs makes the registered wrapper, which makes the twin inside
+        return PERCEIVED_TWIN_ID if self.layout_perception else self.twin_id
+
+    @property
+    def twin_id(self) -> str:
         return f"{GYM_NAMESPACE}/{self.task}"
 
     @property
@@ -65,28 +70,8 @@ class SmolMemEnvConfig(EnvConfig):
                   "environment_state_noise": self.environment_state_noise}
         if self.language_probe:
             kwargs["language_probe"] = self.language_probe
+        if self.layout_perception:
+            kwargs = {"twin": self.twin_id, "perception": self.layout_perception, "twin_kwargs": kwargs}
         if self.episode_length:
             kwargs["max_episode_steps"] = self.episode_length
         return kwargs
-
-    def create_envs(self, n_envs: int, use_async_envs: bool = False):
-        """LeRobot's vector envs of this task; with `layout_perception`, each twin wrapped so that its told
-        layout is what the perception sees (the simulator never loads it)."""
-        if not self.layout_perception:
-            return super().create_envs(n_envs, use_async_envs)
-        import gymnasium as gym
-
-        import smolmem.sim  # noqa: F401  (registers the twins)
-        from smolmem.perception.model import LayoutPerception
-        from smolmem.perception.twin import PerceivedLayoutEnv
-
-        perception = LayoutPerception.load(self.layout_perception)
-
-        def make_one():
-            env = gym.make(self.gym_id, disable_env_checker=self.disable_env_checker, **self.gym_kwargs)
-            return PerceivedLayoutEnv(env, perception)
-
-        vector = gym.vector.AsyncVectorEnv if (use_async_envs and n_envs > 1) else gym.vector.SyncVectorEnv
-        extra = {"context": "forkserver"} if vector is gym.vector.AsyncVectorEnv else {}
-        envs = vector([make_one for _ in range(n_envs)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP, **extra)
-        return {self.type: {0: envs}}

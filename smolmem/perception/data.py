@@ -9,7 +9,7 @@ import numpy as np
 from tqdm import tqdm
 
 from smolmem.errors import SmolMemError
-from smolmem.schema import GOAL_XY, OBJECT_POSITION, OBJECT_YAW
+from smolmem.schema import GOAL_XY, LAYOUT, OBJECT_POSITION, OBJECT_YAW
 
 
 @dataclass
@@ -46,7 +46,7 @@ def render_layouts(task: str, robot: str, seeds: list[int], cameras: list[str], 
     from smolmem.sim.env import TwinEnv
 
     env = TwinEnv(task=task, robot=robot, image_size=image_size, cameras=tuple(cameras),
-                  environment_state="layout")
+                  environment_state=LAYOUT)
     images = {c: np.empty((len(seeds), image_size, image_size, 3), dtype=np.uint8) for c in cameras}
     states = np.empty((len(seeds), 6), dtype=np.float32)
     instructions: list[str] = []

@@ -4,6 +4,9 @@
 loads a perception): at each reset it runs the perception on that frame's own camera images and instruction,
 and every observation of the episode carries that prediction as its `environment_state`, held as the sim's
 layout is. A policy trained told the layout then runs on pixels alone (`smolmem eval --perception`).
+
+Importing this module registers `PERCEIVED_TWIN_ID` (`perceived_twin`), so that LeRobot's own vector-env
+construction builds the wrapped twin from a gym id and kwargs like any other (`--env.layout_perception`).
 """
 
 from __future__ import annotations
@@ -13,8 +16,10 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
+import smolmem.sim  # noqa: F401  (registers the twins a perceived twin wraps)
 from smolmem.errors import SmolMemError
 from smolmem.perception.model import LayoutPerception
+from smolmem.schema import LAYOUT, PERCEIVED_TWIN_ID
 
 
 class PerceivedLayoutEnv(gym.Wrapper):
@@ -27,7 +32,7 @@ class PerceivedLayoutEnv(gym.Wrapper):
         if "environment_state" not in spaces.spaces:
             raise SmolMemError("a layout perception predicts the first frame's layout: it needs a twin made with "
                                "environment_state='layout'")
-        if getattr(env.unwrapped, "environment_state", "layout") != "layout":
+        if getattr(env.unwrapped, "environment_state", LAYOUT) != LAYOUT:
             raise SmolMemError("a layout perception predicts the first frame's layout: it needs "
                                f"environment_state='layout' (got {env.unwrapped.environment_state!r})")
         if getattr(env.unwrapped, "environment_state_noise", 0.0):
@@ -54,3 +59,12 @@ class PerceivedLayoutEnv(gym.Wrapper):
 
     def _held(self, obs: dict) -> dict:
         return {**obs, "environment_state": self._layout.copy()}
+
+
+def perceived_twin(twin: str, perception: str, twin_kwargs: dict | None = None) -> PerceivedLayoutEnv:
+    """`gym.make(PERCEIVED_TWIN_ID, twin="smolmem/SO101PickPlace-v0", perception=FOLDER, twin_kwargs={...})`."""
+    return PerceivedLayoutEnv(gym.make(twin, **(twin_kwargs or {})), perception)
+
+
+if PERCEIVED_TWIN_ID not in gym.registry:
+    gym.register(id=PERCEIVED_TWIN_ID, entry_point="smolmem.perception.twin:perceived_twin", max_episode_steps=None)

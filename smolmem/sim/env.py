@@ -17,7 +17,7 @@ import mujoco
 import numpy as np
 
 from smolmem.errors import SmolMemError
-from smolmem.schema import ENVIRONMENT_STATE_KINDS, ENVIRONMENT_STATE_NAMES, PLANAR
+from smolmem.schema import ENVIRONMENT_STATE_KINDS, ENVIRONMENT_STATE_NAMES, LAYOUT, PLANAR
 from smolmem.sim.arms import MOTOR_NAMES, get_arm
 from smolmem.sim.randomization import AppearanceRandomizer, RandomizationConfig
 from smolmem.sim.scene import SIM_FPS, SUBSTEPS, compile_scene, new_scene_spec
@@ -121,7 +121,7 @@ class TwinEnv(gym.Env):
             xy = np.random.default_rng(noise_seq).normal(0.0, self.environment_state_noise, 4)
             self._state_offset[PLANAR] = xy
         mujoco.mj_forward(self.model, self.data)
-        if self.environment_state == "layout":
+        if self.environment_state == LAYOUT:
             self._layout = self.task_spec.environment_state(self.model, self.data)
         return self._observation(), self._info(False)
 
@@ -184,7 +184,7 @@ class TwinEnv(gym.Env):
             "agent_pos": self.joint_positions(),
         }
         if self.environment_state:
-            state = (self._layout if self.environment_state == "layout"
+            state = (self._layout if self.environment_state == LAYOUT
                      else self.task_spec.environment_state(self.model, self.data))
             obs["environment_state"] = state + self._state_offset
         return obs

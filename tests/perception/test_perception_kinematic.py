@@ -280,6 +280,11 @@ def test_record_label_train_attach_then_lerobot_eval_runs_the_one_checkpoint_on_
         "--env.task=SO101PickPlace-v0", "--env.image_size=64", "--eval.n_episodes=1", "--eval.batch_size=1",
         "--policy.device=cpu", f"--output_dir={tmp_path / 'eval'}")
     assert json.loads((tmp_path / "eval" / "eval_info.json").read_text())["overall"]["n_episodes"] == 1
+    # and plain lerobot-rollout drives the twin robot with it, as it would a real arm (pixels and joints only)
+    proc = run(bin_dir / "lerobot-rollout", "--robot.type=so101_twin", "--robot.id=seeing", "--robot.task=PickPlace",
+               "--robot.image_size=64", f"--policy.path={tmp_path / 'seeing'}", "--policy.device=cpu",
+               "--duration=2", "--task=put the red cube in the bowl", "--strategy.type=base")
+    assert "Rollout finished" in proc.stdout + proc.stderr
     # smolmem's own evaluation gives it pixels only, too: it asks the twin for no environment state
     from smolmem.evaluate.rollouts import EvalSpec, evaluate
 

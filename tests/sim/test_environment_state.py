@@ -13,7 +13,7 @@ from lerobot.utils.constants import OBS_ENV_STATE
 from policy_batches import env_state_config, frame_batch, make_config, train_batch
 
 from smolmem.errors import SmolMemError
-from smolmem.schema import ENVIRONMENT_STATE_NAMES, environment_state_kind, environment_state_names
+from smolmem.schema import ENVIRONMENT_STATE_NAMES, OFF, environment_state_kind, environment_state_names
 from smolmem.sim.env import TwinEnv
 
 BIN = Path(sys.executable).parent
@@ -225,7 +225,7 @@ def test_a_policy_trained_on_the_state_is_evaluated_with_it(tmp_path):
     assert info["spec"]["environment_state"] == "layout" and len(info["per_episode"]) == 1
     with pytest.raises(SmolMemError, match="privileged observation.environment_state"):
         evaluate(EvalSpec(policy_path=str(ckpt), task="SO101PickPlace-v0", episodes=1, videos=0, image_size=64,
-                          environment_state="off"))
+                          environment_state=OFF))
     noisy = evaluate(EvalSpec(policy_path=str(ckpt), task="SO101PickPlace-v0", episodes=1, videos=0, image_size=64,
                               environment_state_noise=0.01))
     assert noisy["spec"]["environment_state_noise"] == 0.01
