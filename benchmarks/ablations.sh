@@ -27,7 +27,7 @@ EVAL_EPISODES=$(plan eval_episodes)
 EPISODES=$("$BIN/python" -c "import json;p=json.load(open('$DEMO/demo_state.json'))['plan'];print(p.get('episodes_per_task') or p['episodes']['PickPlace'])")
 BATCH=$(plan batch_size)
 GROUP=$(plan group_size)
-PRESET=$("$BIN/python" -c "from smolmem.training.presets import PRESETS; print(' '.join(PRESETS['nano-cpu'].args()))")
+PRESET=$("$BIN/python" -c "from smolmem.training.presets import preset_args; print(' '.join(preset_args('nano-cpu')))")
 SMOL="--policy.type=smolmem $PRESET --policy.device=cpu --policy.push_to_hub=false --steps=$STEPS --save_freq=$STEPS \
 --log_freq=25 --policy.scheduler_warmup_steps=$((STEPS / 30)) --policy.scheduler_decay_steps=$STEPS"
 mkdir -p "$OUT"

@@ -27,8 +27,12 @@ REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
 
-def sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+def sha256(path: Path, work: Path) -> str:
+    """A config's hash with the run's own folder written as <work> (each revision trains in a folder of its own)."""
+    data = path.read_bytes()
+    if path.suffix == ".json":
+        data = data.replace(str(work).encode(), b"<work>")
+    return hashlib.sha256(data).hexdigest()
 
 
 def run(cmd: list[str], code: Path, cwd: Path) -> None:
@@ -50,11 +54,11 @@ def train_once(code: Path, work: Path, steps: int) -> dict[str, str]:
     for stage in ("world_model", "policy"):
         model = runs / stage / "checkpoints" / "last" / "pretrained_model"
         files += [model / "model.safetensors", model / "config.json"]
-    return {str(f.relative_to(work)): sha256(f) for f in files}
+    return {str(f.relative_to(work)): sha256(f, work) for f in files}
 
 
-def config_differences(a: Path, b: Path) -> list[str]:
-    left, right = json.loads(a.read_text()), json.loads(b.read_text())
+def config_differences(path: str, works: dict[str, Path]) -> list[str]:
+    left, right = (json.loads((w / path).read_text().replace(str(w), "<work>")) for w in works.values())
     return sorted(k for k in set(left) | set(right) if left.get(k) != right.get(k))
 
 
@@ -83,7 +87,7 @@ def main() -> None:
             same = hashes["against"].get(path) == hashes["head"].get(path)
             row = {"file": path, "same": same}
             if not same and path.endswith(".json") and path in hashes["against"] and path in hashes["head"]:
-                row["keys_that_differ"] = config_differences(works["against"] / path, works["head"] / path)
+                row["keys_that_differ"] = config_differences(path, works)
             rows.append(row)
     print(f"{'file':<62} same")
     for row in rows:

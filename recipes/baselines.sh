@@ -19,7 +19,7 @@ NAME=local/${ROBOT}_$(echo "$TASK" | tr '[:upper:]' '[:lower:]')
 # (smolmem/training/prefill.py; ~3 GB per 12k frames under $OUT/prefix_cache)
 TRAIN="$BIN/python -m smolmem.training.prefill"
 export SMOLMEM_PREFIX_CACHE_DIR=${SMOLMEM_PREFIX_CACHE_DIR:-$OUT/prefix_cache}
-PRESET=$("$BIN/python" -c "from smolmem.training.presets import PRESETS; print(' '.join(PRESETS['nano-cpu']))")
+PRESET=$("$BIN/python" -c "from smolmem.training.presets import preset_args; print(' '.join(preset_args('nano-cpu')))")
 COMMON="--dataset.repo_id=$NAME --dataset.root=$OUT/dataset --policy.device=cpu --policy.push_to_hub=false \
 --steps=$STEPS --save_freq=$STEPS --batch_size=8"
 SMOL="--policy.type=smolmem $PRESET --policy.scheduler_warmup_steps=50 --policy.scheduler_decay_steps=$STEPS"

@@ -10,7 +10,7 @@ ROOT=${2:-}
 STEPS=${STEPS:-1000}
 OUT=${OUT:-outputs/recipes/world_model_$(basename "$REPO_ID")}
 BIN=${BIN:-.venv/bin}
-PRESET_ARGS=$("$BIN/python" -c "from smolmem.training.presets import PRESETS; print(' '.join(PRESETS['nano-cpu']))")
+PRESET_ARGS=$("$BIN/python" -c "from smolmem.training.presets import preset_args; print(' '.join(preset_args('nano-cpu')))")
 # shellcheck disable=SC2086
 "$BIN/lerobot-train" --dataset.repo_id="$REPO_ID" ${ROOT:+--dataset.root="$ROOT"} --policy.type=smolmem \
     --policy.device=cpu --policy.push_to_hub=false $PRESET_ARGS --policy.training_stage=world_model \

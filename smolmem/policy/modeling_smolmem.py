@@ -44,6 +44,17 @@ logger = logging.getLogger(__name__)
 PRETRAINED_PREFIXES = ("model.backbone.lm.", "model.backbone.vision.")  # reloaded from their source, not saved
 
 
+def require_trained_world_model(config: SmolMemConfig) -> None:
+    """Training the policy stage with the world model on needs a stage-1 world model to load and freeze: without
+    one it would be a random network, frozen, fused into every chunk."""
+    if (config.training_stage == "policy" and config.use_world_model and not config.world_model_path
+            and not config.pretrained_path):
+        raise SmolMemError("the world model is on (--policy.use_world_model=true, the default) but none was trained: "
+                           "train both stages with `smolmem train`, or stage 1 with --policy.training_stage="
+                           "world_model and pass its pretrained_model as --policy.world_model_path, or train without "
+                           "it: --policy.use_world_model=false")
+
+
 class SmolMemPolicy(PreTrainedPolicy):
     config_class = SmolMemConfig
     name = "smolmem"
@@ -63,6 +74,7 @@ class SmolMemPolicy(PreTrainedPolicy):
 
             require_units(meta.features, Path(meta.root), meta.robot_type, config.joint_units,
                           f"dataset {getattr(meta, 'repo_id', meta.root)}")
+            require_trained_world_model(config)
         if meta is not None and getattr(meta, "fps", None):
             config.dataset_fps = float(meta.fps)
         if meta is not None and config.use_environment_state:  # evaluation must give the kind it was trained on

@@ -142,14 +142,19 @@ def test_lerobot_teleoperate_twin_with_expert(tmp_path):
 
 @pytest.mark.slow
 def test_lerobot_train_smolmem_then_eval_in_the_twin(cue_dataset, tmp_path):
-    """`--policy.type=smolmem` is found by lerobot-train with no extra flags; its checkpoint runs in lerobot-eval."""
+    """`--policy.type=smolmem` is found by lerobot-train with no extra flags; its checkpoint runs in lerobot-eval.
+    With the world model on (the default) and none trained, it refuses rather than fuse a random frozen one."""
     out = tmp_path / "smolmem"
-    _run([str(BIN / "lerobot-train"), "--policy.type=smolmem", "--policy.backbone=tiny", "--policy.chunk_size=10",
-          "--policy.n_action_steps=10", "--policy.memory_group_size=3", "--policy.memory_group_stride=2",
-          "--policy.memory_dim=32", "--policy.world_model_dim=32", "--policy.world_model_layers=1",
-          "--policy.push_to_hub=false", "--policy.device=cpu", f"--dataset.repo_id={cue_dataset.repo_id}",
-          f"--dataset.root={cue_dataset.root}", "--steps=2", "--batch_size=2", "--num_workers=0",
-          f"--output_dir={out}", "--save_freq=2"], cwd=tmp_path)
+    train = [str(BIN / "lerobot-train"), "--policy.type=smolmem", "--policy.backbone=tiny", "--policy.chunk_size=10",
+             "--policy.n_action_steps=10", "--policy.memory_group_size=3", "--policy.memory_group_stride=2",
+             "--policy.memory_dim=32", "--policy.push_to_hub=false", "--policy.device=cpu",
+             f"--dataset.repo_id={cue_dataset.repo_id}", f"--dataset.root={cue_dataset.root}", "--steps=2",
+             "--batch_size=2", "--num_workers=0", "--save_freq=2"]
+    refused = subprocess.run([*train, f"--output_dir={tmp_path / 'refused'}"], capture_output=True, text=True,
+                             timeout=600, cwd=tmp_path)
+    assert refused.returncode != 0 and "none was trained: train both stages with `smolmem train`" in refused.stderr
+    assert not (tmp_path / "refused" / "checkpoints").exists()
+    _run([*train, "--policy.use_world_model=false", f"--output_dir={out}"], cwd=tmp_path)
     ckpt = out / "checkpoints" / "last" / "pretrained_model"
     assert json.loads((ckpt / "config.json").read_text())["type"] == "smolmem"
     assert json.loads((ckpt / "train_config.json").read_text())["optimizer"]["type"] == "smolmem_adamw"

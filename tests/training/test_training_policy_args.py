@@ -48,6 +48,19 @@ def test_every_policy_setting_the_project_writes_exists():
     assert not unknown, unknown
 
 
+def test_the_python_that_shell_recipes_run_runs():
+    """`$("$BIN/python" -c "from smolmem...")` in recipes and benchmarks: each runs and prints a launch's arguments."""
+    import subprocess
+    import sys
+
+    snippets = [(f, m) for f in [*REPO.glob("recipes/*.sh"), *REPO.glob("benchmarks/*.sh")]
+                for m in re.findall(r'\$\("\$BIN/python" -c "(from smolmem[^"]+)"\)', f.read_text())]
+    assert len(snippets) >= 3
+    for path, code in snippets:
+        proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0 and "--policy." in proc.stdout, (str(path), proc.stderr[-1000:])
+
+
 def test_the_launch_fails_before_spawning(tmp_path):
     with pytest.raises(SmolMemError, match="did you mean --policy.n_action_steps"):
         run_lerobot_train(["--policy.type=smolmem", "--policy.n_action_step=5"], tmp_path / "run")
