@@ -77,6 +77,10 @@ class SmolMemPolicy(PreTrainedPolicy):
             require_trained_world_model(config)
         if meta is not None and getattr(meta, "fps", None):
             config.dataset_fps = float(meta.fps)
+        if meta is not None and OBS_ENV_STATE in (getattr(meta, "features", None) or {}) and not config.use_environment_state:
+            logger.info("the dataset carries %s (a simulator's privileged state); this policy does not read it: it "
+                        "learns from the cameras, joints and instruction only (--policy.use_environment_state=true "
+                        "trains the upper bound that is told it)", OBS_ENV_STATE)
         if meta is not None and config.use_environment_state:  # evaluation must give the kind it was trained on
             names = getattr(meta, "features", {}).get(OBS_ENV_STATE, {}).get("names") or []
             kind = environment_state_kind(names, (LAYOUT, LIVE, KINEMATIC))

@@ -2,6 +2,7 @@
 policy that reads it only when asked to."""
 
 import json
+import logging
 import subprocess
 import sys
 from pathlib import Path
@@ -70,12 +71,18 @@ def test_state_noise_is_a_per_episode_offset_that_leaves_the_layout_alone():
         TwinEnv(task="PickPlace", image_size=64, environment_state_noise=0.01)
 
 
-def test_the_policy_reads_the_state_only_when_asked_and_it_changes_the_actions(tmp_path):
+def test_the_policy_reads_the_state_only_when_asked_and_it_changes_the_actions(tmp_path, caplog):
     from smolmem.policy.modeling_smolmem import SmolMemPolicy
 
     torch.manual_seed(0)
     plain = SmolMemPolicy(env_state_config())
     assert OBS_ENV_STATE not in plain.config.input_features and not hasattr(plain.model, "env_state_in")
+    # trained on a dataset that carries the state, a pixel-only policy says it ignores it
+    from types import SimpleNamespace
+
+    with caplog.at_level(logging.INFO, logger="smolmem.policy.modeling_smolmem"):
+        SmolMemPolicy(env_state_config(), dataset_meta=SimpleNamespace(features={OBS_ENV_STATE: {}}))
+    assert "this policy does not read it" in caplog.text
     plain.save_pretrained(tmp_path / "plain")
     from smolmem.evaluate.rollouts import EvalSpec, evaluate
 
