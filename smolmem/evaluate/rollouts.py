@@ -2,8 +2,10 @@
 
 Each worker builds the env, policy and processors exactly as `lerobot-eval` does (same factories, same
 order after `set_seed`) and runs LeRobot's own `rollout` one seed at a time, so with one worker the
-episodes are identical to `lerobot-eval --env.type=smolmem --eval.batch_size=1 --seed=SEED`. A worker
-seeds torch once with its first seed, so results are reproducible for a given number of workers.
+episodes are identical to `lerobot-eval --env.type=smolmem --eval.batch_size=1 --seed=SEED`. The twin seeds
+each episode from its seed and a SmolMem policy seeds its noise from the episode's first observation, so an
+episode's outcome does not depend on how the seeds are split between workers (another LeRobot policy draws from
+torch's generator, which a worker seeds once with its first seed).
 Videos show both cameras with the policy's memory gate drawn under them.
 """
 

@@ -31,6 +31,7 @@ from smolmem.policy.backbone import PrefixEncoding
 from smolmem.policy.configuration_smolmem import CHECKPOINT_FORMAT, SmolMemConfig
 from smolmem.policy.encoder import FrameEncoder
 from smolmem.policy.env_state_noise import hold_ignored, ignored_dims, perception_like_offset, xy_std
+from smolmem.policy.episode_noise import EpisodeNoise
 from smolmem.policy.frame_cache import FrameCache, frame_keys
 from smolmem.policy.inputs import PolicyInputs, frame_index, policy_inputs
 from smolmem.policy.memory import BankState
@@ -138,6 +139,7 @@ class SmolMemPolicy(PreTrainedPolicy):
         self._step = 0
         self._layout: Tensor | None = None  # the perceived layout of this episode's first frame
         self._observed: tuple[int, PrefixEncoding, Tensor | None, Tensor | None] | None = None
+        self._noise = EpisodeNoise()  # inference noise seeded by this episode's first observation
 
     def export_memory(self) -> dict[str, Tensor]:
         """The episode's memory state as flat tensors (safetensors-compatible), e.g. one per robot on a server:
@@ -339,6 +341,9 @@ class SmolMemPolicy(PreTrainedPolicy):
         _, enc, extra, extra_mask = self._observed
         ctx = self.model.context(enc, extra, extra_mask)
         b = enc.cognitive.shape[0]
+        if noise is None and not self.training:
+            seen = [batch[OBS_STATE], *[batch[k] for k in self.camera_keys[:1] if k in batch]]
+            noise = self._noise.sample(seen, (self.config.chunk_size, self.action_dim), enc.cognitive.device)
         return self.model.sample_actions(ctx, b, self.action_dim, enc.cognitive.device, noise)
 
     @torch.no_grad()

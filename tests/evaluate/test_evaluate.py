@@ -117,6 +117,25 @@ def test_smolmem_eval_agrees_with_lerobot_eval(tiny_smolmem, tmp_path):
     assert (ours / "success.png").is_file()
 
 
+@pytest.mark.slow
+def test_an_episodes_outcome_does_not_depend_on_how_seeds_are_split_between_workers(tiny_smolmem):
+    import numpy as np
+
+    from smolmem.evaluate.rollouts import EvalSpec, evaluate
+
+    def episodes(workers):
+        info = evaluate(EvalSpec(policy_path=str(tiny_smolmem), task="SO101CueRecall-v0", episodes=2, start_seed=8,
+                                 workers=workers, videos=0, image_size=64))
+        return [(e["seed"], e["success"], e["steps"]) for e in info["per_episode"]], [
+            e["last_action"] for e in info["per_episode"]]
+
+    # seed 9 runs second in one worker, first in the other; one worker has two threads, two have one each, so
+    # the last actions agree up to the rounding of a differently threaded matmul
+    (one, one_last), (two, two_last) = episodes(1), episodes(2)
+    assert one == two
+    np.testing.assert_allclose(one_last, two_last, atol=1e-3)
+
+
 def test_gate_bar_length_follows_the_gate():
     import numpy as np
 

@@ -428,3 +428,30 @@ def test_visual_tokens_know_their_grid_cell_and_older_checkpoints_load_as_saved(
     loaded = SmolMemPolicy.from_pretrained(tmp_path / "old")
     assert loaded.config.vision_positions is False and loaded.config.prefix_self_attn is False
     torch.testing.assert_close(loaded.model.backbone.connector.weight, old.model.backbone.connector.weight)
+
+
+def test_an_episodes_actions_depend_on_the_episode_alone_not_on_what_ran_before_it():
+    """Inference noise is seeded by the episode's first observation: the same episode gives the same actions
+    whatever drew from torch's generator before it (another worker's seeds, the policy's construction) and
+    whichever batch it runs in; another first observation draws other noise."""
+    from smolmem.policy.episode_noise import EpisodeNoise
+
+    policy = make_policy(use_world_model=False).eval()
+    frame = frame_batch(1)
+
+    def episode(steps=12):  # three chunks of n_action_steps=5
+        policy.reset()
+        return torch.stack([policy.select_action(frame) for _ in range(steps)])
+
+    torch.manual_seed(0)
+    first = episode()
+    torch.manual_seed(1)
+    torch.randn(1000)
+    assert torch.equal(first, episode())
+    a, b = torch.randn(1, 6), torch.randn(1, 6)
+    together = EpisodeNoise().sample([torch.cat([a, b])], (10, 6), "cpu")
+    alone = EpisodeNoise().sample([a], (10, 6), "cpu")
+    assert torch.equal(together[0], alone[0]) and not torch.allclose(together[0], together[1])
+    given = torch.zeros(1, 10, 6)  # noise passed in is used as it is
+    policy.reset()
+    assert torch.equal(policy.predict_action_chunk(frame, noise=given), policy.predict_action_chunk(frame, noise=given))
