@@ -38,7 +38,7 @@ train_and_eval() {
   local data="--dataset.repo_id=$repo --dataset.root=$root" run="$runs/train/$v" args batch=$BATCH
   case $v in
     smolmem) args="$SMOL --policy.use_world_model=false" ;;
-    memory_off) args="$SMOL --policy.use_memory=false --policy.use_world_model=false"; batch=$((BATCH * GROUP)) ;;
+    memory_off) args="$SMOL --policy.use_memory=false --policy.keep_streams=true --policy.use_world_model=false"; batch=$((BATCH * GROUP)) ;;
     smolmem_wm)
       local wm="$runs/train/world_model/checkpoints/last/pretrained_model"
       # shellcheck disable=SC2086

@@ -30,7 +30,7 @@ for v in $VARIANTS; do
   run="$OUT/variants/$v"
   case $v in
     smolmem)    args="$SMOL --policy.world_model_path=$WM" ;;
-    memory_off) args="$SMOL --policy.world_model_path=$WM --policy.use_memory=false --batch_size=32" ;;
+    memory_off) args="$SMOL --policy.world_model_path=$WM --policy.use_memory=false --policy.keep_streams=true --batch_size=32" ;;
     wm_off)     args="$SMOL --policy.use_world_model=false" ;;
     fifo)       args="$SMOL --policy.world_model_path=$WM --policy.memory_consolidation=fifo" ;;
     add)        args="$SMOL --policy.world_model_path=$WM --policy.memory_fusion=add" ;;

@@ -17,7 +17,8 @@ from smolmem.numerics import BF16, CpuReport, choose_path
 
 PERCEIVED = "perceived"  # the variant name of the PickPlace policy that reads the perceived layout
 # each variant's SmolMemConfig settings (the demo's controls differ in these alone)
-VARIANTS: dict[str, dict[str, object]] = {"smolmem": {"use_memory": True}, "memory_off": {"use_memory": False}}
+VARIANTS: dict[str, dict[str, object]] = {"smolmem": {"use_memory": True},
+                                          "memory_off": {"use_memory": False, "keep_streams": True}}
 FRAMES_PER_EPISODE = {"CueRecall": 114, "PickPlace": 141}
 
 

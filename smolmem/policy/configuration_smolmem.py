@@ -98,6 +98,9 @@ class SmolMemConfig(PreTrainedConfig):
     use_memory: bool = True
     perceptual_memory: bool = True
     cognitive_memory: bool = True
+    # With memory and world model off, the frame's perceptual tokens and cognitive token still reach the expert
+    # (unfused): the memory-off control that differs from the memory policy by the bank alone.
+    keep_streams: bool = False
     memory_capacity: int = 16
     memory_consolidation: str = "merge"  # merge | fifo
     memory_fusion: str = "gate"  # gate | add

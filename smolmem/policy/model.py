@@ -63,7 +63,8 @@ class SmolMemModel(nn.Module):
         d = config.memory_dim
         width = int(bb.hidden * config.expert_width_multiplier)
         self.num_tokens = num_cameras * TOKENS_PER_FRAME
-        self.streams = config.memory_on or config.use_world_model  # perceptual/cognitive tokens reach the expert
+        # perceptual/cognitive tokens reach the expert
+        self.streams = config.memory_on or config.use_world_model or config.keep_streams
         self.uses_extra = self.streams or config.spatial_keypoints > 0 or config.use_environment_state
         if self.streams:
             self.per_in = nn.Linear(bb.feature_dim, d)

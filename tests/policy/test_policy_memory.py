@@ -142,3 +142,28 @@ def test_a_frame_read_at_once_sees_no_later_frame():
     base, after = stream.read_earlier_frames(frames, times), stream.read_earlier_frames(changed, times)
     torch.testing.assert_close(after[:2], base[:2])  # frames 0 and 1 come before frame 2
     assert not torch.allclose(after[3], base[3])  # frame 3 remembers it
+
+
+def test_the_memory_off_control_differs_from_the_memory_policy_by_the_bank_alone():
+    """`keep_streams`: with memory (and world model) off, the perceptual and cognitive tokens still reach the
+    expert, so the control has every parameter of the memory policy but its two memory streams, and its actions
+    read them; without it the tokens are dropped too (what a plain memory-off run trains)."""
+    from policy_batches import frame_batch, make_policy
+
+    def names(policy):
+        return {n for n, _ in policy.named_parameters()}
+
+    on = make_policy(use_world_model=False)
+    control = make_policy(use_world_model=False, use_memory=False, keep_streams=True)
+    bare = make_policy(use_world_model=False, use_memory=False)
+    memory = {n for n in names(on) if n.startswith(("model.per_memory.", "model.cog_memory."))}
+    assert memory and names(on) - memory == names(control)
+    assert {n for n in names(control) if n.startswith(("model.per_in.", "model.cog_in."))}
+    assert not {n for n in names(bare) if n.startswith(("model.per_in.", "model.cog_in."))}
+    control.eval()
+    frame, noise = frame_batch(1), torch.randn(1, 10, 6)
+    before = control.predict_action_chunk(frame, noise=noise)
+    with torch.no_grad():
+        control.model.per_in.weight.mul_(3.0)  # the perceptual tokens change what the expert reads
+    control.reset()
+    assert (control.predict_action_chunk(frame, noise=noise) - before).abs().max() > 1e-4
