@@ -13,7 +13,8 @@ def add_parser(sub) -> None:
     p = sub.add_parser("results", help="results tables from smolmem eval / demo JSON",
                        description="Reads every eval_info.json and demo results.json under the given paths and "
                                    "writes a tasks x variants table between the results markers of --out; with "
-                                   "--headline, regenerates docs/results.md's headline from benchmarks/results.")
+                                   "--headline, regenerates docs/results.md's headline and docs/policy.md's latency tables "
+                                   "from benchmarks/results.")
     p.add_argument("paths", nargs="*", type=Path, help="eval output folders, demo folders or JSON files")
     p.add_argument("--out", type=Path, default=None,
                    help="Markdown file (default outputs/results.md; with --headline docs/results.md)")
@@ -27,8 +28,11 @@ def cmd_results(args) -> int:
     from smolmem.evaluate.results_table import (
         HEADLINE_BEGIN,
         HEADLINE_END,
+        LATENCY_BEGIN,
+        LATENCY_END,
         load_rows,
         render_headline,
+        render_latencies,
         render_table,
         update_markdown,
     )
@@ -44,6 +48,9 @@ def cmd_results(args) -> int:
             raise SmolMemError(f"{e}: fix the row in {HEADLINE_SPEC}") from e
         out = args.out or Path("docs/results.md")
         print(f"wrote {update_markdown(out, table, HEADLINE_BEGIN, HEADLINE_END)}")
+        if args.out is None:  # the project's pages: docs/policy.md's latency tables come from JSON too
+            latency = render_latencies(HEADLINE_SPEC.parent)
+            print(f"wrote {update_markdown(Path('docs/policy.md'), latency, LATENCY_BEGIN, LATENCY_END)}")
         return 0
     if not args.paths:
         raise SmolMemError("give eval output folders, demo folders or JSON files (or --headline)")

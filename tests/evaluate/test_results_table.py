@@ -77,6 +77,17 @@ def test_results_page_headline_is_the_stored_results():
     assert all(r["cpu"] != "not recorded" for r in rows)
 
 
+def test_the_policy_pages_latency_tables_are_the_stored_benchmarks():
+    """docs/policy.md's CPU latency tables are what benchmarks/results/policy_latency*.json render, each under the
+    CPU it was measured on."""
+    from smolmem.evaluate.results_table import LATENCY_BEGIN, LATENCY_END, render_latencies
+
+    page = (REPO / "docs" / "policy.md").read_text()
+    generated = page.split(LATENCY_BEGIN, 1)[1].split(LATENCY_END, 1)[0].strip()
+    assert generated == render_latencies(RESULTS), "docs/policy.md is stale: run .venv/bin/smolmem results --headline"
+    assert "AMD EPYC" in generated and "| SmolMem 256 px fp32 | 2.53 s | 0.42 |" in generated
+
+
 @pytest.mark.parametrize("page", ["docs/results.md", "README.md", "recipes/README.md"])
 def test_every_success_fraction_on_a_page_is_in_a_stored_result(page):
     found: set = set()
