@@ -59,7 +59,7 @@ class RunLayout:
         return self.run(name) / "checkpoints" / "last" / "pretrained_model"
 
     def eval_dir(self, variant: str, task: str) -> Path:
-        return self.root / "eval" / variant / task
+        return self.eval_root / variant / task
 
     @property
     def eval_root(self) -> Path:

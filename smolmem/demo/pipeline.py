@@ -159,10 +159,11 @@ class Demo:
     def _train_args(self, steps: int, repo_id: str = REPO_ID, dataset: Path | None = None) -> list[str]:
         return [f"--dataset.repo_id={repo_id}", f"--dataset.root={dataset or self.layout.dataset}",
                 "--policy.type=smolmem", *policy_args(**BASE_SETTINGS),
-                *preset_args("nano-cpu"), *policy_args(memory_group_size=self.plan.group_size),
+                *preset_args("nano-cpu"),  # what follows overrides it
+                *policy_args(memory_group_size=self.plan.group_size, scheduler_warmup_steps=max(1, steps // 30),
+                             scheduler_decay_steps=steps),
                 *train_args(steps=steps, save_freq=steps if self.plan.quick else max(1, steps // 4),
-                            log_freq=max(1, min(25, steps // 8))),
-                *policy_args(scheduler_warmup_steps=max(1, steps // 30), scheduler_decay_steps=steps)]
+                            log_freq=max(1, min(25, steps // 8)))]
 
     def train_world_model(self) -> Path:
         from smolmem.training.lerobot_runs import run_lerobot_train

@@ -19,6 +19,7 @@ def _record_child(cfg, done, errors) -> None:
     from smolmem.sim.record import record_dataset
 
     quiet_like_parent()
+
     def progress(n: int, _total: int, _kept: bool) -> None:
         done.value = n
 

@@ -19,11 +19,15 @@ def hardware() -> str:
     return f"{path.cpu.model}, {path.cpu.cores} cores ({path.cpu.isa}), {path.dtype} numeric path, no GPU used"
 
 
+def trained(stages: dict) -> dict[str, dict]:
+    """Each finished training run's record, by run name (a variant, `perceived` or the world model)."""
+    return {k.removeprefix(TRAIN_PREFIX): v for k, v in stages.items() if k.startswith(TRAIN_PREFIX) or k == WORLD_MODEL}
+
+
 def loss_curves(out: Path, state: dict) -> dict[str, list[tuple[int, float]]]:
     """Each finished training run's loss curve, read once from its log's progress lines."""
     layout = RunLayout(Path(out))
-    return {name.removeprefix(TRAIN_PREFIX): read_loss_curve(layout.train_log(name.removeprefix(TRAIN_PREFIX)))
-            for name in state.get("stages", {}) if name.startswith(TRAIN_PREFIX) or name == WORLD_MODEL}
+    return {run: read_loss_curve(layout.train_log(run)) for run in trained(state.get("stages", {}))}
 
 
 def collect_results(out: Path, state: dict, curves: dict[str, list[tuple[int, float]]] | None = None) -> dict:
@@ -38,7 +42,7 @@ def collect_results(out: Path, state: dict, curves: dict[str, list[tuple[int, fl
         rows.append({"task": task, "variant": variant, "n": info["n"], "successes": info["successes"],
                      "pc_success": info["pc_success"], "ci95": info["ci95"], "mean_gate": info.get("mean_gate"),
                      "eval_s": info["seconds"]})
-    training = {k.removeprefix(TRAIN_PREFIX): v for k, v in stages.items() if k.startswith(TRAIN_PREFIX) or k == WORLD_MODEL}
+    training = trained(stages)
     perception = stages.get("perception")
     for variant, info in training.items():
         curve = curves.get(variant)

@@ -128,9 +128,8 @@ class EpisodeLayouts:
 def dataset_layouts(dataset, robot: str) -> EpisodeLayouts:
     """Kinematic layouts of every episode of a LeRobotDataset (its observation.state and action columns)."""
     names = dataset.meta.features.get("observation.state", {}).get("names") or []
-    expected = MOTOR_FEATURES
-    if list(names) != expected:
-        raise SmolMemError(f"kinematic labels need observation.state with the joints {expected} (an SO-100/SO-101 "
+    if list(names) != MOTOR_FEATURES:
+        raise SmolMemError(f"kinematic labels need observation.state with the joints {MOTOR_FEATURES} (an SO-100/SO-101 "
                            f"recording); this dataset has {list(names)}")
     kinematics = ArmKinematics(robot)
     columns = dataset.hf_dataset.with_format("numpy", columns=["episode_index", "observation.state", "action"])[:]

@@ -206,7 +206,7 @@ class SmolMemPolicy(PreTrainedPolicy):
         """Encode and keep the prefix of each frame of a preprocessed batch of single frames, keyed by the
         batch's dataset `index`, so that training batches of those frames need no images; returns the
         number of frames cached."""
-        if not (self.config.cache_vision_features and self.config.freeze_connector):
+        if not self.encoder.caches_prefix:
             raise SmolMemError("fill_prefix_cache needs --policy.cache_vision_features=true and "
                                "--policy.freeze_connector=true")
         self.encoder.cached_prefix(batch["index"].reshape(-1).long().tolist(), self.inputs(batch))

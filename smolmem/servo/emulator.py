@@ -270,12 +270,12 @@ class BusServer:
                 except OSError:
                     return
                 packets = parser.feed(data)
+                # A host that sent another packet has given up on this reply (on a real bus it would have come
+                # within microseconds): sent now, it would be read as the answer to the next request.
+                next_started = bytes(parser.buffer[:2]) == pr.HEADER
                 for i, p in enumerate(packets):
                     self.packets += 1
                     reply = self.handle(p)
-                    # A host that sent another packet has given up on this reply (on a real bus it would have come
-                    # within microseconds): sent now, it would be read as the answer to the next request.
-                    next_started = bytes(parser.buffer[:2]) == pr.HEADER
                     if reply and i == len(packets) - 1 and not next_started and not _pending(master):
                         self._send(master, reply)
 

@@ -15,9 +15,7 @@ import numpy as np
 
 from smolmem.errors import SmolMemError
 from smolmem.paths import data_dir
-from smolmem.schema import BODY_JOINTS, GRIPPER, MOTOR_NAMES
-
-__all__ = ["BODY_JOINTS", "GRIPPER", "MOTOR_NAMES", "ArmSpec", "get_arm"]
+from smolmem.schema import GRIPPER, MOTOR_NAMES
 
 
 @dataclass(frozen=True)

@@ -17,8 +17,8 @@ import mujoco
 import numpy as np
 
 from smolmem.errors import SmolMemError
-from smolmem.schema import ENVIRONMENT_STATE_KINDS, ENVIRONMENT_STATE_NAMES, LAYOUT, PLANAR
-from smolmem.sim.arms import MOTOR_NAMES, get_arm
+from smolmem.schema import ENVIRONMENT_STATE_KINDS, ENVIRONMENT_STATE_NAMES, LAYOUT, MOTOR_NAMES, PLANAR
+from smolmem.sim.arms import get_arm
 from smolmem.sim.randomization import AppearanceRandomizer, RandomizationConfig
 from smolmem.sim.scene import SIM_FPS, SUBSTEPS, compile_scene, new_scene_spec
 from smolmem.sim.tasks import TASKS, Task

@@ -23,15 +23,20 @@ import gymnasium as gym
 
 from smolmem.errors import SmolMemError
 from smolmem.paths import preflight_folder, write_atomic
-from smolmem.schema import ENVIRONMENT_STATE_NAMES, MOTOR_FEATURES, environment_state_kind, environment_state_names
+from smolmem.schema import (
+    ENVIRONMENT_STATE_NAMES,
+    MOTOR_FEATURES,
+    MOTOR_NAMES,
+    environment_state_kind,
+    environment_state_names,
+)
 from smolmem.sim import env_id
-from smolmem.sim.arms import MOTOR_NAMES, get_arm
+from smolmem.sim.arms import get_arm
 from smolmem.sim.experts import run_expert_episode
 from smolmem.sim.scene import SIM_FPS
 
 logger = logging.getLogger(__name__)
 
-MOTOR_FEATURE_NAMES = MOTOR_FEATURES
 RECORD_STATE = "meta/smolmem_record.json"
 MIN_FREE_MB = 200
 
@@ -86,8 +91,8 @@ def dataset_features(image_size: int, cameras: tuple[str, ...], environment_stat
     """LeRobot feature schema of a twin dataset (the same keys a real so10x_follower records, and optionally the
     sim's privileged observation.environment_state)."""
     features = {
-        "observation.state": {"dtype": "float32", "shape": (len(MOTOR_NAMES),), "names": MOTOR_FEATURE_NAMES},
-        "action": {"dtype": "float32", "shape": (len(MOTOR_NAMES),), "names": MOTOR_FEATURE_NAMES},
+        "observation.state": {"dtype": "float32", "shape": (len(MOTOR_NAMES),), "names": MOTOR_FEATURES},
+        "action": {"dtype": "float32", "shape": (len(MOTOR_NAMES),), "names": MOTOR_FEATURES},
     }
     if environment_state:
         features["observation.environment_state"] = {"dtype": "float32", "shape": (len(ENVIRONMENT_STATE_NAMES),),

@@ -11,7 +11,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from smolmem.sim.arms import MOTOR_NAMES, ArmSpec
+from smolmem.schema import MOTOR_NAMES
+from smolmem.sim.arms import ArmSpec
 
 ARM_PREFIX = "arm/"
 TABLE_TOP_Z = 0.0

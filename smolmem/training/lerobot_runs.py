@@ -30,10 +30,11 @@ def parse_loss_line(line: str) -> tuple[int, float] | None:
     return int(round(float(m.group(1)) * _SCALE[m.group(2)])), float(m.group(3))
 
 
-def read_loss_curve(log: Path) -> list[tuple[int, float]]:
-    """(step, loss) of a run: the child's progress lines (`progress.py`); a log without any (plain
-    lerobot-train, or a run started by an older smolmem) is read from LeRobot's metric lines."""
-    points = {int(r["step"]): float(r["loss"]) for r in read_progress(log) if "loss" in r}
+def read_loss_curve(log: Path, records: list[dict] | None = None) -> list[tuple[int, float]]:
+    """(step, loss) of a run: the child's progress lines (`progress.py`, or `records` already read from them); a
+    log without any (plain lerobot-train, or a run started by an older smolmem) is read from LeRobot's metric lines."""
+    records = read_progress(log) if records is None else records
+    points = {int(r["step"]): float(r["loss"]) for r in records if "loss" in r}
     if not points and Path(log).is_file():
         for line in Path(log).read_text(errors="replace").splitlines():
             parsed = parse_loss_line(line)
@@ -104,12 +105,13 @@ def run_lerobot_train(args: list[str], output_dir: Path, log: Path | None = None
 
 def _report(log: Path, seen: int, progress: Callable[[int, float], None] | None,
             note: Callable[[str], None] | None = None) -> int:
-    curve = read_loss_curve(log)
+    records = read_progress(log)
+    curve = read_loss_curve(log, records)
     if progress:
         for step, loss in curve[seen:]:
             progress(step, loss)
     if note and not curve:  # before the first step: how far the frame encoding is
-        encoded = [r for r in read_progress(log) if "prefill_done" in r]
+        encoded = [r for r in records if "prefill_done" in r]
         if encoded:
             note(f"encoding frames {encoded[-1]['prefill_done']}/{encoded[-1]['prefill_total']}")
     return len(curve)

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from smolmem.errors import SmolMemError
-from smolmem.sim.arms import MOTOR_NAMES, get_arm
+from smolmem.schema import MOTOR_NAMES
+from smolmem.sim.arms import get_arm
 from smolmem.sim.scene import ARM_PREFIX, compile_scene, new_scene_spec
 
 
