@@ -26,6 +26,7 @@ from torch import Tensor
 from smolmem.console import prints_to_log
 from smolmem.errors import SmolMemError
 from smolmem.numerics import BF16, INT8, resolve_dtype, warn_slow_bf16
+from smolmem.numerics.packed import pack_linears, unpack_linears
 from smolmem.perception.model import LayoutPerception
 from smolmem.policy.backbone import PrefixEncoding
 from smolmem.policy.configuration_smolmem import CHECKPOINT_FORMAT, SmolMemConfig
@@ -96,6 +97,7 @@ class SmolMemPolicy(PreTrainedPolicy):
         self.encoder = FrameEncoder(self.model, config)  # the frozen parts' outputs, cached in training
         self._bf16 = False
         self._int8 = False
+        self._packed = False
         if config.use_amp and str(config.device or "cpu").startswith("cpu"):
             warn_slow_bf16("--policy.use_amp=true (bf16 autocast)")
         if config.world_model_path and load_world_model:  # a saved stage-2 checkpoint carries its world model
@@ -119,16 +121,17 @@ class SmolMemPolicy(PreTrainedPolicy):
         if stats.get("mean") is None or stats.get("std") is None:
             raise SmolMemError(f"--policy.layout_perception_path needs the dataset's {OBS_ENV_STATE} statistics "
                                "(meta/stats.json) to normalise what it perceives as training did")
-        return PerceivedLayout.from_perception(LayoutPerception.load(config.layout_perception_path), config,
-                                               stats["mean"], stats["std"])
+        return PerceivedLayout.from_perceptions([LayoutPerception.load(config.layout_perception_path)], config,
+                                                stats["mean"], stats["std"])
 
-    def attach_layout_perception(self, perception: LayoutPerception, mean, std) -> None:
-        """Make `perception` part of this policy (a policy told the layout, trained without one): `mean` and `std`
-        are the training data's environment-state statistics, as its preprocessor normalises them."""
+    def attach_layout_perception(self, perceptions: list[LayoutPerception], mean, std) -> None:
+        """Make `perceptions` (one, or an ensemble averaged) part of this policy (a policy told the layout, trained
+        without one): `mean` and `std` are the training data's environment-state statistics, as its preprocessor
+        normalises them."""
         if not self.config.use_environment_state:
             raise SmolMemError("this policy is not told the layout (--policy.use_environment_state=false): a layout "
                                "perception has nothing to feed")
-        self.perceived_layout = PerceivedLayout.from_perception(perception, self.config, mean, std).to(
+        self.perceived_layout = PerceivedLayout.from_perceptions(perceptions, self.config, mean, std).to(
             self.model.expert.action_in.weight.device)
 
     # ---------------------------------------------------------------- episode state
@@ -292,8 +295,9 @@ class SmolMemPolicy(PreTrainedPolicy):
     # ---------------------------------------------------------------- inference
     def _apply_inference_dtype(self) -> None:
         """`--policy.inference_dtype` takes effect at the first inference call in eval mode; `auto` is bf16 only
-        on a CPU with native bf16 (on another device it stays float32)."""
-        if self.training or self._bf16 or self._int8:
+        on a CPU with native bf16 (on another device it stays float32). On the CPU's float32 path the linear
+        layers' weights are packed once for oneDNN (`smolmem.numerics.packed`); int8 packs what it left fp32."""
+        if self.training or self._bf16 or self._int8 or self._packed:
             return
         requested = self.config.inference_dtype
         if requested == "auto" and not self._on_cpu:
@@ -301,8 +305,12 @@ class SmolMemPolicy(PreTrainedPolicy):
         resolved = resolve_dtype(requested)
         if resolved == BF16:
             self.set_inference_dtype(torch.bfloat16)
-        elif resolved == INT8:
+            return
+        if resolved == INT8:
             self.set_inference_dtype(INT8)
+        if self._on_cpu:
+            pack_linears(self)
+            self._packed = True
 
     @property
     def _on_cpu(self) -> bool:
@@ -312,6 +320,9 @@ class SmolMemPolicy(PreTrainedPolicy):
         if mode and getattr(self, "_int8", False):
             raise SmolMemError("this policy's backbone was quantised to int8 for inference; reload the checkpoint "
                                "to train it")
+        if mode and getattr(self, "_packed", False):
+            unpack_linears(self)  # training computes with the weights themselves; the packed copies are freed
+            self._packed = False
         super().train(mode)
         if mode and getattr(self, "_bf16", False):
             logger.warning("training after bf16 inference: the action expert goes back to float32")
@@ -363,6 +374,9 @@ class SmolMemPolicy(PreTrainedPolicy):
         can no longer train.
 
         For deployment; train in fp32 (or with LeRobot's `--policy.use_amp`)."""
+        if self._packed:  # int8 and bf16 replace or recast the layers that fp32 inference packed
+            unpack_linears(self)
+            self._packed = False
         if dtype == INT8:
             if not self._on_cpu:
                 raise SmolMemError("--policy.inference_dtype=int8 runs on the CPU only (dynamic int8 kernels)")
