@@ -6,8 +6,9 @@ Two tables. Matrix products of the shapes the policy runs at inference (tokens x
 nano experts' 50 action tokens, the full-size prefix, the vision tower's patches): milliseconds plain and packed.
 Then a fresh 50-action chunk (memory on, full bank, 10 Euler steps, batch 1) of the full-size SmolVLM2
 architecture at 256 px (random weights: latency does not depend on their values) and of nano at 128 px, with
-every linear layer plain and packed, interleaved round by round, and the largest difference between their
-actions for the same frame and noise. Writes benchmarks/results/packed_linear.json with the CPU.
+the action expert's linear layers plain and packed (what the fp32 path packs), interleaved round by round, and
+the largest difference between their actions for the same frame, bank and noise. Writes
+benchmarks/results/packed_linear.json with the CPU.
 """
 
 from __future__ import annotations
@@ -52,7 +53,8 @@ def matmuls(n: int) -> list[dict]:
             layer.bias.copy_(b)
         pack_linears(layer)
         with torch.inference_mode():
-            plain, packed = _ms(lambda: F.linear(x, w, b), n), _ms(lambda: layer(x), n)
+            plain = _ms(lambda x=x, w=w, b=b: F.linear(x, w, b), n)
+            packed = _ms(lambda x=x, layer=layer: layer(x), n)
             diff = (layer(x) - F.linear(x, w, b)).abs().max().item()
         rows.append({"what": what, "shape": [m, k, out], "plain_ms": round(plain, 3), "packed_ms": round(packed, 3),
                      "speedup": round(plain / packed, 2), "max_abs_diff": diff})
@@ -80,9 +82,10 @@ def chunk_latency(kind: str, arch: str, repeats: int) -> dict:
     noise = torch.randn(1, policy.config.chunk_size, policy.action_dim, generator=torch.Generator().manual_seed(0))
 
     def chunk(packed: bool) -> tuple[float, torch.Tensor]:
-        (pack_linears if packed else unpack_linears)(policy)
+        (pack_linears if packed else unpack_linears)(policy.model.expert)
         policy._packed = True  # the policy leaves the layers as set here
         policy.reset()
+        torch.manual_seed(1)  # the same random bank for both
         policy._bank, policy._step = full_bank(policy), policy.config.memory_capacity
         start = time.perf_counter()
         actions = policy.predict_action_chunk(batch, noise=noise)

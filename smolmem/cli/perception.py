@@ -46,8 +46,8 @@ def add_parser(sub) -> None:
     tr.add_argument("--cameras", default="top,wrist", help="comma-separated twin cameras (default top,wrist)")
     tr.add_argument("--image-size", type=int, default=128, help="twin camera resolution (default 128)")
     tr.add_argument("--output", type=Path, required=True, help="output folder")
-    tr.add_argument("--seed", type=int, default=0, help="initialisation, batches and augmentation (default 0); "
-                                                        "perceptions of other seeds make an ensemble (`attach`)")
+    tr.add_argument("--seed", type=int, default=0, help="initialisation, batches, augmentation and the held-out "
+                                                        "episodes (default 0)")
     tr.add_argument("--dataset-root", type=Path, default=None,
                     help="learn from this recording's first frames, labelled by the arm's kinematics, instead of "
                          "twin renders labelled by the simulator")
@@ -84,9 +84,7 @@ def add_parser(sub) -> None:
                                   "eval on a twin that renders pixels only, a real arm), it perceives the layout "
                                   "in the first frame of each episode.")
     at.add_argument("--policy", type=Path, required=True, help="the policy's pretrained_model folder")
-    at.add_argument("--perception", type=Path, nargs="+", required=True,
-                    help="a perception's model folder; several (trained with other --seed) make an ensemble whose "
-                         "predictions are averaged")
+    at.add_argument("--perception", type=Path, required=True, help="a perception's model folder")
     at.add_argument("--output", type=Path, required=True, help="the new checkpoint folder (must not exist)")
     at.set_defaults(func=cmd_attach)
 

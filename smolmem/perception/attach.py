@@ -26,18 +26,17 @@ def normaliser_statistics(checkpoint: Path) -> tuple[list[float], list[float]]:
                        "policy trained with --policy.use_environment_state=true (its pretrained_model folder)")
 
 
-def attach_to_checkpoint(policy_dir: Path, perception_dirs: list[Path], output: Path) -> Path:
-    """Copy a SmolMem checkpoint to `output` with the perceptions of `perception_dirs` inside (several: an ensemble
-    whose predictions are averaged); nothing is left half-written."""
+def attach_to_checkpoint(policy_dir: Path, perception_dir: Path, output: Path) -> Path:
+    """Copy a SmolMem checkpoint to `output` with `perception_dir`'s perception inside; nothing is left half-written."""
     from smolmem.policy.modeling_smolmem import SmolMemPolicy
 
     policy_dir, output = Path(policy_dir), Path(output)
     if output.exists():
         raise SmolMemError(f"{output} exists: choose a new --output (nothing was written)")
-    perceptions = [LayoutPerception.load(folder) for folder in perception_dirs]
+    perception = LayoutPerception.load(perception_dir)
     mean, std = normaliser_statistics(policy_dir)
     policy = SmolMemPolicy.from_pretrained(policy_dir)
-    policy.attach_layout_perception(perceptions, mean, std)
+    policy.attach_layout_perception(perception, mean, std)
     output.parent.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=f".{output.name}.", dir=output.parent))
     try:

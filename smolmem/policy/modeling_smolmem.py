@@ -121,17 +121,16 @@ class SmolMemPolicy(PreTrainedPolicy):
         if stats.get("mean") is None or stats.get("std") is None:
             raise SmolMemError(f"--policy.layout_perception_path needs the dataset's {OBS_ENV_STATE} statistics "
                                "(meta/stats.json) to normalise what it perceives as training did")
-        return PerceivedLayout.from_perceptions([LayoutPerception.load(config.layout_perception_path)], config,
-                                                stats["mean"], stats["std"])
+        return PerceivedLayout.from_perception(LayoutPerception.load(config.layout_perception_path), config,
+                                               stats["mean"], stats["std"])
 
-    def attach_layout_perception(self, perceptions: list[LayoutPerception], mean, std) -> None:
-        """Make `perceptions` (one, or an ensemble averaged) part of this policy (a policy told the layout, trained
-        without one): `mean` and `std` are the training data's environment-state statistics, as its preprocessor
-        normalises them."""
+    def attach_layout_perception(self, perception: LayoutPerception, mean, std) -> None:
+        """Make `perception` part of this policy (a policy told the layout, trained without one): `mean` and `std`
+        are the training data's environment-state statistics, as its preprocessor normalises them."""
         if not self.config.use_environment_state:
             raise SmolMemError("this policy is not told the layout (--policy.use_environment_state=false): a layout "
                                "perception has nothing to feed")
-        self.perceived_layout = PerceivedLayout.from_perceptions(perceptions, self.config, mean, std).to(
+        self.perceived_layout = PerceivedLayout.from_perception(perception, self.config, mean, std).to(
             self.model.expert.action_in.weight.device)
 
     # ---------------------------------------------------------------- episode state
@@ -295,8 +294,10 @@ class SmolMemPolicy(PreTrainedPolicy):
     # ---------------------------------------------------------------- inference
     def _apply_inference_dtype(self) -> None:
         """`--policy.inference_dtype` takes effect at the first inference call in eval mode; `auto` is bf16 only
-        on a CPU with native bf16 (on another device it stays float32). On the CPU's float32 path the linear
-        layers' weights are packed once for oneDNN (`smolmem.numerics.packed`); int8 packs what it left fp32."""
+        on a CPU with native bf16 (on another device it stays float32). On the CPU's float32 path the action
+        expert's linear layers are packed once for oneDNN (`smolmem.numerics.packed`): it runs them at every
+        denoising step on a few tens of tokens, where packing pays; the backbone's larger products gain little
+        from it and its weights would take their size again in RAM."""
         if self.training or self._bf16 or self._int8 or self._packed:
             return
         requested = self.config.inference_dtype
@@ -309,7 +310,7 @@ class SmolMemPolicy(PreTrainedPolicy):
         if resolved == INT8:
             self.set_inference_dtype(INT8)
         if self._on_cpu:
-            pack_linears(self)
+            pack_linears(self.model.expert)
             self._packed = True
 
     @property
@@ -374,7 +375,7 @@ class SmolMemPolicy(PreTrainedPolicy):
         can no longer train.
 
         For deployment; train in fp32 (or with LeRobot's `--policy.use_amp`)."""
-        if self._packed:  # int8 and bf16 replace or recast the layers that fp32 inference packed
+        if self._packed:  # bf16 recasts the layers that fp32 inference packed
             unpack_linears(self)
             self._packed = False
         if dtype == INT8:

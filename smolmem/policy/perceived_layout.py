@@ -5,9 +5,7 @@ A policy told the layout (`--policy.use_environment_state=true`) learns from a d
 `observation.environment_state` holds it; trained on kinematic labels (`smolmem.perception.kinematic`), that is
 what a real arm's recording already shows. At run time no one tells it: `PerceivedLayout` predicts the layout from
 the cameras and the instruction at the first frame of an episode, and the policy holds it until `reset()`, so
-`lerobot-eval` and `lerobot-rollout` run the one checkpoint on pixels alone. Several perceptions (trained with other
-seeds) make an ensemble: their predictions are averaged before decoding, so the yaw is the circular mean of its
-sin/cos targets.
+`lerobot-eval` and `lerobot-rollout` run the one checkpoint on pixels alone.
 """
 
 from __future__ import annotations
@@ -24,60 +22,37 @@ from smolmem.perception.model import LayoutPerception, LayoutPerceptionConfig, d
 NORMALIZER_EPS = 1e-8  # LeRobot's NormalizerProcessorStep: (x - mean) / (std + eps)
 
 
-def perception_settings(perceptions: list[LayoutPerception]) -> str:
-    """Perceptions' settings as the JSON text a SmolMemConfig keeps (`layout_perception`): one object for one
-    perception, a list for an ensemble."""
-    settings = [asdict(p.config) for p in perceptions]
-    return json.dumps(settings[0] if len(settings) == 1 else settings, sort_keys=True)
-
-
-def _read_settings(settings: str) -> list[LayoutPerceptionConfig]:
-    try:
-        raw = json.loads(settings)
-        return [LayoutPerceptionConfig(**item) for item in (raw if isinstance(raw, list) else [raw])]
-    except (TypeError, ValueError) as err:
-        raise SmolMemError(f"the policy's layout_perception settings cannot be read ({err}); use the config.json "
-                           "saved with the checkpoint") from err
+def perception_settings(perception: LayoutPerception) -> str:
+    """A perception's settings as the JSON text a SmolMemConfig keeps (`layout_perception`)."""
+    return json.dumps(asdict(perception.config), sort_keys=True)
 
 
 class PerceivedLayout(nn.Module):
-    """Frozen layout perceptions (one, or an ensemble) and the environment-state statistics of the policy's
-    training data."""
+    """A frozen layout perception and the environment-state statistics of the policy's training data."""
 
     def __init__(self, settings: str, state_dim: int):
         super().__init__()
-        configs = _read_settings(settings)
-        self.perception = LayoutPerception(configs[0]).requires_grad_(False).eval()
-        # the ensemble's other members; a single perception keeps the checkpoint keys it always had
-        self.ensemble = nn.ModuleList(LayoutPerception(c).requires_grad_(False).eval() for c in configs[1:])
+        try:
+            config = LayoutPerceptionConfig(**json.loads(settings))
+        except (TypeError, ValueError) as err:
+            raise SmolMemError(f"the policy's layout_perception settings cannot be read ({err}); use the config.json "
+                               "saved with the checkpoint") from err
+        self.perception = LayoutPerception(config).requires_grad_(False).eval()
         self.register_buffer("state_mean", torch.zeros(state_dim))
         self.register_buffer("state_std", torch.ones(state_dim))
 
     @classmethod
-    def from_perceptions(cls, perceptions: list[LayoutPerception], config, mean, std) -> PerceivedLayout:
-        """Trained perceptions (several: an ensemble) for a policy config (whose `layout_perception` it fills in)
-        and the environment-state statistics of the policy's training data."""
-        if not perceptions:
-            raise SmolMemError("no layout perception given")
+    def from_perception(cls, perception: LayoutPerception, config, mean, std) -> PerceivedLayout:
+        """A trained perception for a policy config (whose `layout_perception` it fills in) and the environment-state
+        statistics of the policy's training data."""
         dim = config.env_state_feature.shape[0]
-        if any(len(p.config.target_mean) != 7 for p in perceptions) or dim != 6:
+        if len(perception.config.target_mean) != 7 or dim != 6:
             raise SmolMemError(f"the layout perception predicts the twins' 6 layout values; this policy reads {dim}")
-        first = perceptions[0].config
-        for p in perceptions[1:]:
-            if p.config.cameras != first.cameras or p.config.image_size != first.image_size:
-                raise SmolMemError(f"an ensemble's perceptions must read the same cameras at the same size: "
-                                   f"{first.cameras} at {first.image_size} px, and {p.config.cameras} at "
-                                   f"{p.config.image_size} px")
-        config.layout_perception = perception_settings(perceptions)
+        config.layout_perception = perception_settings(perception)
         module = cls(config.layout_perception, dim)
-        for member, trained in zip(module.members, perceptions, strict=True):
-            member.load_state_dict(trained.state_dict())
+        module.perception.load_state_dict(perception.state_dict())
         module.set_statistics(mean, std)
         return module
-
-    @property
-    def members(self) -> list[LayoutPerception]:
-        return [self.perception, *self.ensemble]
 
     @property
     def cameras(self) -> list[str]:
@@ -89,8 +64,7 @@ class PerceivedLayout(nn.Module):
 
     def train(self, mode: bool = True):
         super().train(mode)
-        for member in self.members:
-            member.eval()  # frozen: trained on their own before the policy
+        self.perception.eval()  # frozen: trained on its own before the policy
         return self
 
     @torch.no_grad()
@@ -116,11 +90,8 @@ class PerceivedLayout(nn.Module):
         if not tasks or len(tasks) != b:
             raise SmolMemError("the policy's layout perception needs the instruction of every sample (the batch's "
                                "'task' strings): run the batch through the policy's preprocessor")
-        outs = []
-        for member in self.members:  # each its own vocabulary and target statistics
-            ids, lengths = member.batch_tokens([str(t) for t in tasks])
-            outs.append(member(images, ids, lengths) * member.std + member.mean)
-        out = torch.stack(outs).mean(0)
+        ids, lengths = self.perception.batch_tokens([str(t) for t in tasks])
+        out = self.perception(images, ids, lengths) * self.perception.std + self.perception.mean
         state = torch.from_numpy(self.perception.config.fix_constants(decode_targets(out.numpy())))
         state = state.to(self.state_mean.device)
         return (state - self.state_mean) / (self.state_std + NORMALIZER_EPS)

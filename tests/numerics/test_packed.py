@@ -18,7 +18,7 @@ def _packed_layers(module: nn.Module) -> int:
     return sum(type(m) is PackedLinear for m in module.modules())
 
 
-def test_fp32_inference_packs_the_linear_layers_and_gives_the_same_actions():
+def test_fp32_inference_packs_the_experts_linear_layers_and_gives_the_same_actions():
     noise = torch.randn(1, 10, 6, generator=torch.Generator().manual_seed(3))
     plain = make_policy(inference_dtype="float32").eval()
     unpack_linears(plain)  # what the policy computed before packing existed
@@ -27,6 +27,7 @@ def test_fp32_inference_packs_the_linear_layers_and_gives_the_same_actions():
     keys = list(packed.state_dict())
     got = packed.predict_action_chunk(frame_batch(), noise=noise)
     assert _packed_layers(packed.model.expert) == sum(isinstance(m, nn.Linear) for m in packed.model.expert.modules())
+    assert _packed_layers(packed.model.backbone) == 0  # large products gain little; its weights would double in RAM
     assert _packed_layers(plain) == 0
     ref = plain.predict_action_chunk(frame_batch(), noise=noise)
     torch.testing.assert_close(got, ref, atol=1e-5, rtol=1e-5)  # float rounding only
@@ -69,4 +70,4 @@ def test_bf16_and_int8_paths_are_not_packed(monkeypatch):
     int8.predict_action_chunk(frame_batch())
     frozen = [m for part in int8.model.backbone.frozen_modules() for m in part.modules()]
     assert any(isinstance(m, torch.ao.nn.quantized.dynamic.Linear) for m in frozen)
-    assert _packed_layers(int8.model.expert) > 0  # what int8 left in fp32 is packed
+    assert _packed_layers(int8.model.expert) > 0  # the expert, which int8 leaves in fp32, is packed

@@ -73,18 +73,17 @@ def test_a_labelled_copy_replaces_the_sims_state_and_leaves_the_source_alone(tmp
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".pp_kin")]  # no work folder left behind
 
 
-def _perception(tmp_path, size=64, seed=0, image_size=None):
+def _perception(tmp_path, size=64):
     import torch
 
     from smolmem.perception.model import PAD, UNK, LayoutPerception, LayoutPerceptionConfig
 
-    torch.manual_seed(seed)
-    model = LayoutPerception(LayoutPerceptionConfig(cameras=["top", "wrist"], image_size=image_size or size, channels=8,
-                                                    keypoints=2,
+    torch.manual_seed(0)
+    model = LayoutPerception(LayoutPerceptionConfig(cameras=["top", "wrist"], image_size=size, channels=8, keypoints=2,
                                                     vocab=[PAD, UNK, "red", "cube"], yaw_crops={},
                                                     target_mean=[0.2, 0.0, 0.01, 0.0, 1.0, 0.2, 0.1],
                                                     target_std=[0.05] * 7))
-    return model.save(tmp_path / ("perception" if seed == 0 else f"perception_{seed}"))
+    return model.save(tmp_path / "perception")
 
 
 def _policy_with_perception(tmp_path):
@@ -152,44 +151,6 @@ def test_one_checkpoint_perceives_the_layout_when_no_one_tells_it(tmp_path):
 
     shutil.rmtree(tmp_path / "perception")
     SmolMemPolicy.from_pretrained(tmp_path / "ckpt")
-
-
-def test_an_ensemble_of_perceptions_averages_their_predictions_and_loads_back(tmp_path):
-    import json
-
-    import torch
-    from policy_batches import frame_batch
-
-    from smolmem.perception.model import LayoutPerception, decode_targets
-    from smolmem.policy.modeling_smolmem import SmolMemPolicy
-
-    policy = _policy_with_perception(tmp_path).eval()
-    assert isinstance(json.loads(policy.config.layout_perception), dict)  # one perception: the format it always had
-    mean, std = policy.perceived_layout.state_mean.tolist(), policy.perceived_layout.state_std.tolist()
-    members = [LayoutPerception.load(_perception(tmp_path, seed=s)) for s in (0, 1, 2)]
-    policy.attach_layout_perception(members, mean, std)
-    assert len(json.loads(policy.config.layout_perception)) == 3
-    batch = {**frame_batch(), "task": ["put the red cube in the bowl"]}
-    noise = torch.randn(1, 10, 6)
-    policy.reset()
-    policy.predict_action_chunk(batch, noise=noise)
-    images = {c: batch[f"observation.images.{c}"] for c in ("top", "wrist")}
-    ids, lengths = members[0].batch_tokens(batch["task"])
-    with torch.no_grad():
-        outs = [m(images, ids, lengths) * m.std + m.mean for m in members]
-    expected = torch.from_numpy(members[0].config.fix_constants(decode_targets(torch.stack(outs).mean(0).numpy())))
-    layout = policy._layout[0] * (policy.perceived_layout.state_std + 1e-8) + policy.perceived_layout.state_mean
-    torch.testing.assert_close(layout, expected[0], atol=1e-5, rtol=0)
-    alone = torch.from_numpy(members[1].config.fix_constants(decode_targets(outs[1].numpy())))
-    assert not torch.allclose(layout, alone[0], atol=1e-3)  # the others count
-
-    policy.save_pretrained(tmp_path / "three")
-    loaded = SmolMemPolicy.from_pretrained(tmp_path / "three").eval()
-    loaded.predict_action_chunk(batch, noise=noise)
-    torch.testing.assert_close(loaded._layout, policy._layout)
-    with pytest.raises(SmolMemError, match="same cameras at the same size"):
-        policy.attach_layout_perception([members[0], LayoutPerception.load(_perception(tmp_path, seed=3,
-                                                                                       image_size=32))], mean, std)
 
 
 def test_perceiving_needs_the_cameras_and_the_instruction(tmp_path):
