@@ -26,7 +26,6 @@ from torch import Tensor
 from smolmem.console import prints_to_log
 from smolmem.errors import SmolMemError
 from smolmem.numerics import BF16, INT8, resolve_dtype, warn_slow_bf16
-from smolmem.numerics.packed import pack_linears, unpack_linears
 from smolmem.perception.model import LayoutPerception
 from smolmem.policy.backbone import PrefixEncoding
 from smolmem.policy.configuration_smolmem import CHECKPOINT_FORMAT, SmolMemConfig
@@ -97,7 +96,6 @@ class SmolMemPolicy(PreTrainedPolicy):
         self.encoder = FrameEncoder(self.model, config)  # the frozen parts' outputs, cached in training
         self._bf16 = False
         self._int8 = False
-        self._packed = False
         if config.use_amp and str(config.device or "cpu").startswith("cpu"):
             warn_slow_bf16("--policy.use_amp=true (bf16 autocast)")
         if config.world_model_path and load_world_model:  # a saved stage-2 checkpoint carries its world model
@@ -294,11 +292,8 @@ class SmolMemPolicy(PreTrainedPolicy):
     # ---------------------------------------------------------------- inference
     def _apply_inference_dtype(self) -> None:
         """`--policy.inference_dtype` takes effect at the first inference call in eval mode; `auto` is bf16 only
-        on a CPU with native bf16 (on another device it stays float32). On the CPU's float32 path the action
-        expert's linear layers are packed once for oneDNN (`smolmem.numerics.packed`): it runs them at every
-        denoising step on a few tens of tokens, where packing pays; the backbone's larger products gain little
-        from it and its weights would take their size again in RAM."""
-        if self.training or self._bf16 or self._int8 or self._packed:
+        on a CPU with native bf16 (on another device it stays float32)."""
+        if self.training or self._bf16 or self._int8:
             return
         requested = self.config.inference_dtype
         if requested == "auto" and not self._on_cpu:
@@ -306,12 +301,8 @@ class SmolMemPolicy(PreTrainedPolicy):
         resolved = resolve_dtype(requested)
         if resolved == BF16:
             self.set_inference_dtype(torch.bfloat16)
-            return
-        if resolved == INT8:
+        elif resolved == INT8:
             self.set_inference_dtype(INT8)
-        if self._on_cpu:
-            pack_linears(self.model.expert)
-            self._packed = True
 
     @property
     def _on_cpu(self) -> bool:
@@ -321,9 +312,6 @@ class SmolMemPolicy(PreTrainedPolicy):
         if mode and getattr(self, "_int8", False):
             raise SmolMemError("this policy's backbone was quantised to int8 for inference; reload the checkpoint "
                                "to train it")
-        if mode and getattr(self, "_packed", False):
-            unpack_linears(self)  # training computes with the weights themselves; the packed copies are freed
-            self._packed = False
         super().train(mode)
         if mode and getattr(self, "_bf16", False):
             logger.warning("training after bf16 inference: the action expert goes back to float32")
@@ -375,9 +363,6 @@ class SmolMemPolicy(PreTrainedPolicy):
         can no longer train.
 
         For deployment; train in fp32 (or with LeRobot's `--policy.use_amp`)."""
-        if self._packed:  # bf16 recasts the layers that fp32 inference packed
-            unpack_linears(self)
-            self._packed = False
         if dtype == INT8:
             if not self._on_cpu:
                 raise SmolMemError("--policy.inference_dtype=int8 runs on the CPU only (dynamic int8 kernels)")

@@ -85,7 +85,10 @@ def test_the_policy_pages_latency_tables_are_the_stored_benchmarks():
     page = (REPO / "docs" / "policy.md").read_text()
     generated = page.split(LATENCY_BEGIN, 1)[1].split(LATENCY_END, 1)[0].strip()
     assert generated == render_latencies(RESULTS), "docs/policy.md is stale: run .venv/bin/smolmem results --headline"
-    assert "AMD EPYC" in generated and "| SmolMem 256 px fp32 | 2.53 s | 0.42 |" in generated
+    amd = json.loads((RESULTS / "policy_latency_fp32_avx2.json").read_text())
+    row = next(r for r in amd["rows"] if r["name"] == "smolmem-256-fp32")
+    assert "AMD EPYC" in generated  # each table under the CPU it was measured on, its figures those of the JSON
+    assert f"| SmolMem 256 px fp32 | {row['chunk_s']:.2f} s | {row['chunk_ratio_vs_smolvla']:.2f} |" in generated
 
 
 @pytest.mark.parametrize("page", ["docs/results.md", "README.md", "recipes/README.md"])
