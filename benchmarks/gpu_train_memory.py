@@ -10,6 +10,8 @@ weights (memory does not depend on their values). On a CUDA device it measures
 same step on fake tensors (`FakeTensorMode`, nothing is computed) under a counter of live tensor storages and
 reports their peak: an estimate that leaves out the CUDA context (~0.5 GB), the allocator's
 fragmentation and kernel workspaces, and is labelled as such in the JSON.
+`--from-smolvla` builds SmolMem started from SmolVLA (`--policy.init_from`: SmolVLA's VLM, expert and
+projections in its exact shape, memory and world model added) from the same architecture folder.
 """
 
 from __future__ import annotations
@@ -151,6 +153,8 @@ def main() -> None:
     p.add_argument("--estimate", action="store_true", help="fake-tensor estimate even when CUDA is available")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="a SmolMemConfig field, e.g. --set freeze_connector=true (repeatable)")
+    p.add_argument("--from-smolvla", action="store_true",
+                   help="SmolMem started from a SmolVLA of this VLM (--policy.init_from), SmolVLA's default shape")
     p.add_argument("--target-gib", type=float, default=8.0)
     p.add_argument("--out", type=Path, default=None, help="JSON (default benchmarks/results/gpu_train_memory"
                                                               "[_estimate].json)")
@@ -158,12 +162,19 @@ def main() -> None:
     # the recipe's preset first (so this measures what recipes/smolvlm2_gpu.sh trains), then --set
     preset = [a.removeprefix("--policy.") for a in PRESETS["smolvlm2-gpu"].args() if a.startswith("--policy.")]
     args.set = {k: v for k, v in map(_parse_field, preset + args.set) if k not in ("backbone", "image_size")}
+    if args.from_smolvla:
+        import draccus
+        from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
+
+        smolvla = SmolVLAConfig(vlm_model_name=args.vlm_arch, load_vlm_weights=False, push_to_hub=False)
+        args.set["smolvla_config"] = json.dumps(draccus.encode(smolvla))
     if not Path(args.vlm_arch).is_dir() and "/" not in args.vlm_arch:
         sys.exit(f"no SmolVLM2 architecture folder at {args.vlm_arch} (pass --vlm-arch DIR or a Hub id)")
     cuda = torch.cuda.is_available() and not args.estimate
     with contextlib.redirect_stdout(sys.stderr):  # keep library chatter out of the table
         result = measure_cuda(args) if cuda else estimate_fake(args)
-    result |= {"config_overrides": args.set, "batch": args.batch, "group": args.group,
+    result |= {"config_overrides": {k: v for k, v in args.set.items() if k != "smolvla_config"},
+               "from_smolvla": args.from_smolvla, "batch": args.batch, "group": args.group,
                "frames_per_step": args.batch * args.group, "cameras": 2, "image_size": args.image_size,
                "target_gib": args.target_gib, "torch": torch.__version__, "machine": platform.platform()}
     out = args.out or Path(f"benchmarks/results/gpu_train_memory{'' if cuda else '_estimate'}.json")

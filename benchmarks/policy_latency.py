@@ -6,6 +6,8 @@ Both policies are built at full size from the SmolVLM2-500M architecture folder 
 (latency does not depend on weight values): two cameras, 6-dim state and action, an 11-token
 instruction, chunk 50, 10 Euler steps, batch 1, torch.inference_mode. Each row runs in its own process
 (for a clean peak RSS). SmolMem runs with memory and world model on and a full bank (16 entries).
+`smolvla-mem-512-fp32` is SmolMem started from SmolVLA (`--policy.init_from`): SmolVLA's own network with
+SmolMem's memory and world model added (not a default row: `--rows smolvla-512-fp32,smolvla-mem-512-fp32`).
 Reported: median latency of a fresh 50-action chunk, of one memory write (`observe`), of a chunk right
 after that write (which reuses the frame's encoding), of a chunk with memory and world model off (the
 expert sees the prefix only), and peak RSS; then ratios to SmolVLA's row of the same precision.
@@ -31,6 +33,7 @@ ROWS = [  # name, policy, image size, precision
     ("smolvla-512-fp32", "smolvla", 512, "fp32"),
     ("smolmem-512-fp32", "smolmem", 512, "fp32"),
     ("smolmem-256-fp32", "smolmem", 256, "fp32"),
+    ("smolvla-mem-512-fp32", "smolmem-from-smolvla", 512, "fp32"),
     ("smolvla-512-bf16", "smolvla", 512, "bf16"),
     ("smolmem-512-bf16", "smolmem", 512, "bf16"),
     ("smolmem-256-bf16", "smolmem", 256, "bf16"),
@@ -66,6 +69,14 @@ def build(kind: str, size: int, arch: str):
     from smolmem.policy.configuration_smolmem import SmolMemConfig
     from smolmem.policy.modeling_smolmem import SmolMemPolicy
 
+    if kind == "smolmem-from-smolvla":  # SmolVLA's network (--policy.init_from) with memory and world model added
+        import draccus
+        from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
+
+        smolvla = SmolVLAConfig(vlm_model_name=arch, load_vlm_weights=False, device="cpu", push_to_hub=False)
+        cfg = SmolMemConfig(smolvla_config=json.dumps(draccus.encode(smolvla)), device="cpu", push_to_hub=False)
+        cfg.input_features, cfg.output_features = _features(size)
+        return SmolMemPolicy(cfg)
     cfg = SmolMemConfig(backbone="smolvlm2", vlm_model_name=arch, load_vlm_weights=False, image_size=size,
                         device="cpu", push_to_hub=False)
     cfg.input_features, cfg.output_features = _features(size)
@@ -83,7 +94,8 @@ def worker(name: str, kind: str, size: int, precision: str, arch: str, repeats: 
     built = time.perf_counter() - t0
     batch = _batch(size)
     amp = contextlib.nullcontext()
-    if precision == "bf16" and kind == "smolmem":
+    smolmem = kind.startswith("smolmem")
+    if precision == "bf16" and smolmem:
         policy.set_inference_dtype(torch.bfloat16)  # smolmem's CPU fast path
     elif precision == "bf16":
         amp = torch.autocast("cpu", dtype=torch.bfloat16)  # SmolVLA casts fail whole-policy; autocast works
@@ -91,7 +103,7 @@ def worker(name: str, kind: str, size: int, precision: str, arch: str, repeats: 
 
     def fresh_chunk():
         policy.reset()
-        if kind == "smolmem":
+        if smolmem:
             from smolmem.policy.report import full_bank
 
             policy._bank = full_bank(policy)
@@ -108,7 +120,7 @@ def worker(name: str, kind: str, size: int, precision: str, arch: str, repeats: 
                                          "chunk_memory_off_s": []}
         for _ in range(repeats):
             times["chunk_s"].append(fresh_chunk())
-            if kind != "smolmem":
+            if not smolmem:
                 continue
             fresh_chunk()
             t = time.perf_counter()
@@ -144,7 +156,7 @@ def main() -> None:
     rows = {r[0]: r for r in ROWS}
     if args.rows is None:  # both policies on their best path here; emulated bf16 takes minutes per chunk
         native = choose_path().bf16
-        args.rows = ",".join(r[0] for r in ROWS if r[3] == "fp32" or native)
+        args.rows = ",".join(r[0] for r in ROWS if (r[3] == "fp32" or native) and r[1] != "smolmem-from-smolvla")
     if args.worker:
         print(json.dumps(worker(*rows[args.worker], str(Path(args.vlm_arch).resolve()), args.repeats, args.threads)))
         return

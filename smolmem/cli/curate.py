@@ -45,8 +45,9 @@ def add_parser(sub) -> None:
     _source(c)
     _target(c)
     c.add_argument("--map", default=None, help="explicit renames OLD=NEW[,OLD=NEW]; the others are inferred")
-    c.add_argument("--style", default="roles", choices=["roles", "numbered"],
-                   help="roles (top, front, side, wrist) or numbered (camera1..N in that order, as SmolVLA expects)")
+    c.add_argument("--style", default="roles", choices=["roles", "numbered", "smolvla"],
+                   help="roles (top, front, side, wrist), numbered (camera1..N in that order) or smolvla (camera1..N "
+                        "as SmolVLA's pretraining named them: top, wrist, side, then front)")
     c.add_argument("--accept-guesses", action="store_true", help="apply low-confidence roles too (e.g. laptop -> front)")
     c.add_argument("--roles", type=Path, default=None, help="camera role table (default datasets/camera_roles.toml)")
     c.set_defaults(func=cmd_cameras)

@@ -27,6 +27,9 @@ def add_parser(sub) -> None:
     p.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     p.add_argument("--preset", default=None, choices=sorted(PRESETS),
                    help="a tested argument set: nano-cpu (the demo's CPU recipe) or smolvlm2-gpu (one consumer GPU)")
+    p.add_argument("--init-from", default=None, metavar="SMOLVLA",
+                   help="start from a SmolVLA checkpoint (Hub id such as lerobot/smolvla_base, or a folder): its VLM, "
+                        "expert and projections, with memory and world model added (--backbone does not apply)")
     p.add_argument("lerobot_args", nargs="*", help="extra lerobot-train arguments (after --)")
     p.set_defaults(func=cmd_train)
 
@@ -39,9 +42,11 @@ def cmd_train(args) -> int:
     out = args.output_dir
     if out.exists() and any(out.iterdir()):
         raise SmolMemError(f"{out} is not empty: choose a new --output-dir (lerobot-train will not overwrite a run)")
-    backbone = {} if args.preset else {"backbone": args.backbone}
+    network = {} if args.preset else {"backbone": args.backbone}
+    if args.init_from:
+        network["init_from"] = args.init_from
     common = [f"--dataset.repo_id={args.repo_id}", "--policy.type=smolmem",
-              *policy_args(**backbone, device=args.device, push_to_hub=False), *preset_args(args.preset),
+              *policy_args(**network, device=args.device, push_to_hub=False), *preset_args(args.preset),
               *args.lerobot_args]
     if args.root:
         common.append(f"--dataset.root={args.root}")

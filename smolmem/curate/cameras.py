@@ -1,4 +1,5 @@
-"""Camera keys renamed to canonical roles (`top`, `front`, `side`, `wrist`, or `camera1..N`), on disk.
+"""Camera keys renamed to canonical roles (`top`, `front`, `side`, `wrist`, or `camera1..N` in the role table's
+order or in SmolVLA's), on disk.
 
 LeRobot renames cameras only at train/eval time (`--rename_map`); this makes the rename part of the dataset:
 `meta/info.json`'s features, `meta/stats.json`, the per-episode metadata's `videos/<key>/...` and
@@ -23,7 +24,9 @@ logger = logging.getLogger(__name__)
 
 IMAGE_PREFIX = "observation.images."
 HIGH, MEDIUM, LOW = "high", "medium", "low"
-STYLES = ("roles", "numbered")
+STYLES = ("roles", "numbered", "smolvla")
+# SmolVLA's pretraining named each community dataset's views camera1 = top, camera2 = wrist, camera3 = side
+SMOLVLA_ORDER = ("top", "wrist", "side", "front")
 
 
 @dataclass(frozen=True)
@@ -88,7 +91,7 @@ def plan_renames(cameras: list[str], roles: CameraRoles, explicit: dict[str, str
                  style: str = "roles", accept_guesses: bool = False) -> list[CameraRename]:
     """One rename per camera (possibly to its own name). Raises naming every camera that cannot be mapped."""
     if style not in STYLES:
-        raise SmolMemError(f"unknown --style {style!r}: use roles or numbered")
+        raise SmolMemError(f"unknown --style {style!r}: use {', '.join(STYLES)}")
     explicit = dict(explicit or {})
     unknown = sorted(set(explicit) - set(cameras))
     if unknown:
@@ -111,8 +114,8 @@ def plan_renames(cameras: list[str], roles: CameraRoles, explicit: dict[str, str
     if problems:
         raise SmolMemError("cannot map every camera to a role: " + "; ".join(problems)
                            + ". Map them yourself: --map OLD=NEW[,OLD=NEW] (roles: " + ", ".join(roles.order) + ")")
-    if style == "numbered":
-        rank = {r: i for i, r in enumerate(roles.order)}
+    if style in ("numbered", "smolvla"):
+        rank = {r: i for i, r in enumerate(roles.order if style == "numbered" else SMOLVLA_ORDER)}
         by_role = sorted(plan, key=lambda p: (rank.get(p.new, len(rank)), p.old))
         number = {p.old: i + 1 for i, p in enumerate(by_role)}
         plan = [CameraRename(p.old, f"camera{number[p.old]}", p.new, p.confidence) for p in plan]

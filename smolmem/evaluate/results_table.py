@@ -21,7 +21,9 @@ from smolmem.schema import parse_task_id
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
 HEADLINE_BEGIN, HEADLINE_END = "<!-- headline:begin -->", "<!-- headline:end -->"
 LATENCY_BEGIN, LATENCY_END = "<!-- latency:begin -->", "<!-- latency:end -->"
-LATENCY_FILES = ("policy_latency.json", "policy_latency_fp32_avx2.json")  # docs/policy.md's tables, in order
+# docs/policy.md's tables, in order
+LATENCY_FILES = ("policy_latency.json", "policy_latency_fp32_avx2.json", "policy_latency_from_smolvla.json")
+POLICY_NAMES = {"smolvla": "SmolVLA", "smolmem": "SmolMem", "smolmem-from-smolvla": "SmolMem from SmolVLA"}
 BLOCK_TITLES = {"test": "Test blocks (seeds no setting was chosen on; each touched once, to report)",
                 "validation": "Validation blocks (the seeds settings were chosen on: optimistic)"}
 TASK_ORDER = ("PickPlace", "CueRecall", "Conveyor")
@@ -162,7 +164,7 @@ def render_latency(path: Path) -> str:
            "| row | fresh 50-action chunk | × SmolVLA | memory write | chunk right after a write | memory + WM off "
            "| memory + WM add | peak RSS × SmolVLA |", "|---|---|---|---|---|---|---|---|"]
     for r in data["rows"]:
-        name = f"{'SmolVLA' if r['policy'] == 'smolvla' else 'SmolMem'} {r['image_size']} px {r['precision']}"
+        name = f"{POLICY_NAMES[r['policy']]} {r['image_size']} px {r['precision']}"
         add = r.get("memory_world_model_overhead_pc")
         out.append(f"| {name} | {s(r, 'chunk_s')} | {r['chunk_ratio_vs_smolvla']:.2f} | {s(r, 'memory_write_s')} | "
                    f"{s(r, 'chunk_after_write_s')} | {s(r, 'chunk_memory_off_s')} | "

@@ -55,6 +55,13 @@ class SmolMemConfig(PreTrainedConfig):
     # CueRecall (notes/results-history.md).
     vision_positions: bool = False
 
+    # Start from a SmolVLA checkpoint (Hub id, e.g. lerobot/smolvla_base, or a pretrained_model folder): the VLM,
+    # expert and projections take its exact shape and weights (smolvla_mode.py), and its tokenizer, instruction
+    # length and denoising steps; backbone, image size and expert settings here then do not apply. Its config is
+    # kept in `smolvla_config` (JSON) so that a saved checkpoint rebuilds without the SmolVLA one.
+    init_from: str | None = None
+    smolvla_config: str | None = None
+
     # Action expert and flow matching
     expert_width_multiplier: float = 0.75
     self_attn_every_n_layers: int = 2

@@ -43,6 +43,9 @@ def policy_inputs(batch: dict[str, Tensor], config: SmolMemConfig, state_dim: in
         state = batch[OBS_STATE]
         return PolicyInputs(None, None, state if state.dim() == 3 else state[:, None], batch[OBS_LANGUAGE_TOKENS],
                             batch[OBS_LANGUAGE_ATTENTION_MASK].bool())
+    if not present:
+        raise SmolMemError(f"the batch has none of the policy's cameras {camera_keys}: rename yours with "
+                           "--rename_map='{\"observation.images.<yours>\": \"" + camera_keys[0] + "\"}'")
     missing = [k for k in camera_keys if k not in batch]
     required_missing = [k for k in missing if k.removeprefix(IMAGE_PREFIX) not in config.optional_cameras
                         and k not in config.optional_cameras]

@@ -60,31 +60,17 @@ class SmolMemModel(nn.Module):
         self.backbone = make_backbone(config)
         bb = self.backbone
         self.state_proj = nn.Linear(state_dim, bb.hidden)
+        self.num_tokens = num_cameras * TOKENS_PER_FRAME
+        self._build_streams(bb.feature_dim, bb.hidden)
         d = config.memory_dim
         width = int(bb.hidden * config.expert_width_multiplier)
-        self.num_tokens = num_cameras * TOKENS_PER_FRAME
-        # perceptual/cognitive tokens reach the expert
-        self.streams = config.memory_on or config.use_world_model or config.keep_streams
-        self.uses_extra = self.streams or config.spatial_keypoints > 0 or config.use_environment_state
-        if self.streams:
-            self.per_in = nn.Linear(bb.feature_dim, d)
-            self.cog_in = nn.Linear(bb.hidden, d)
-        if config.use_memory and config.perceptual_memory:
-            self.per_memory = MemoryStream(d, config.memory_heads, config.memory_layers, config.memory_fusion,
-                                           config.timestep_encoding)
-        if config.use_memory and config.cognitive_memory:
-            self.cog_memory = MemoryStream(d, config.memory_heads, config.memory_layers, config.memory_fusion,
-                                           config.timestep_encoding)
-        if config.use_world_model:
-            self.world_model = LatentWorldModel(bb.feature_dim, self.num_tokens, config.world_model_dim,
-                                                config.world_model_layers, horizon=config.world_model_horizon)
-            self.imagination = ImaginationFusion(bb.feature_dim, d, config.memory_heads, config.memory_fusion)
         shape = ExpertShape(width=width, layers=bb.num_layers, heads=bb.heads, kv_heads=bb.kv_heads,
                             head_dim=bb.head_dim, ffn=expert_intermediate_size(width),
                             context_kv_dim=bb.kv_heads * bb.head_dim, extra_dim=d,
                             self_attn_every=config.self_attn_every_n_layers,
                             prefix_self_attn=config.prefix_self_attn)
         self.expert = ActionExpert(shape, action_dim, config.chunk_size)
+        self.noise_dim = action_dim  # the width of the noise a chunk is integrated from
         if config.spatial_keypoints:  # built last: the other parts keep their seeded initialisation
             fine = config.spatial_stride == 8
             self.readout = SpatialReadout(bb.fine_dim if fine else bb.feature_dim, bb.kv_heads * bb.head_dim, d,
@@ -93,6 +79,26 @@ class SmolMemModel(nn.Module):
         if config.use_environment_state:  # built last too
             self.env_state_in = nn.Sequential(nn.Linear(config.env_state_feature.shape[0], d), nn.GELU(),
                                               nn.Linear(d, d))
+
+    def _build_streams(self, feature_dim: int, hidden: int) -> None:
+        """The perceptual/cognitive streams, memory and world model, read from the backbone's frame tokens."""
+        config, d = self.config, self.config.memory_dim
+        # perceptual/cognitive tokens reach the expert
+        self.streams = config.memory_on or config.use_world_model or config.keep_streams
+        self.uses_extra = self.streams or config.spatial_keypoints > 0 or config.use_environment_state
+        if self.streams:
+            self.per_in = nn.Linear(feature_dim, d)
+            self.cog_in = nn.Linear(hidden, d)
+        if config.use_memory and config.perceptual_memory:
+            self.per_memory = MemoryStream(d, config.memory_heads, config.memory_layers, config.memory_fusion,
+                                           config.timestep_encoding)
+        if config.use_memory and config.cognitive_memory:
+            self.cog_memory = MemoryStream(d, config.memory_heads, config.memory_layers, config.memory_fusion,
+                                           config.timestep_encoding)
+        if config.use_world_model:
+            self.world_model = LatentWorldModel(feature_dim, self.num_tokens, config.world_model_dim,
+                                                config.world_model_layers, horizon=config.world_model_horizon)
+            self.imagination = ImaginationFusion(feature_dim, d, config.memory_heads, config.memory_fusion)
 
     def encode(self, images: Tensor, camera_mask: Tensor, state: Tensor, lang_ids: Tensor, lang_mask: Tensor,
                features: Tensor | None = None) -> PrefixEncoding:

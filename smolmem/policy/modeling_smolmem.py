@@ -64,11 +64,23 @@ class SmolMemPolicy(PreTrainedPolicy):
                  **kwargs):
         super().__init__(config)
         config.validate_features()
+        from_smolvla = bool(config.init_from or config.smolvla_config)
+        # a fresh start reads SmolVLA's weights; a saved checkpoint carries its SmolVLA config and weights
+        load_smolvla = from_smolvla and not config.smolvla_config
+        if from_smolvla:  # SmolVLA's camera order and tokenizer (smolvla_mode.py)
+            from smolmem.policy.smolvla_mode import smolvla_config_of
+
+            smolvla_config_of(config)
         self.config = config
         self.camera_keys = config.camera_keys
         self.state_dim = config.robot_state_feature.shape[0] if config.robot_state_feature else 0
         self.action_dim = config.action_feature.shape[0]
-        self.model = SmolMemModel(config, max(1, self.state_dim), self.action_dim, len(self.camera_keys))
+        if from_smolvla:
+            from smolmem.policy.smolvla_mode import build_from_smolvla
+
+            self.model = build_from_smolvla(config, self.action_dim, len(self.camera_keys), load_smolvla)
+        else:
+            self.model = SmolMemModel(config, max(1, self.state_dim), self.action_dim, len(self.camera_keys))
         meta = kwargs.get("dataset_meta")
         if meta is not None and getattr(meta, "root", None) is not None:  # training: the dataset's units must match
             from smolmem.curate.units import require_units
@@ -343,7 +355,7 @@ class SmolMemPolicy(PreTrainedPolicy):
         b = enc.cognitive.shape[0]
         if noise is None and not self.training:
             seen = [batch[OBS_STATE], *[batch[k] for k in self.camera_keys[:1] if k in batch]]
-            noise = self._noise.sample(seen, (self.config.chunk_size, self.action_dim), enc.cognitive.device)
+            noise = self._noise.sample(seen, (self.config.chunk_size, self.model.noise_dim), enc.cognitive.device)
         return self.model.sample_actions(ctx, b, self.action_dim, enc.cognitive.device, noise)
 
     @torch.no_grad()
@@ -366,6 +378,10 @@ class SmolMemPolicy(PreTrainedPolicy):
         if dtype == INT8:
             if not self._on_cpu:
                 raise SmolMemError("--policy.inference_dtype=int8 runs on the CPU only (dynamic int8 kernels)")
+            if self.config.smolvla_config:
+                raise SmolMemError("--policy.inference_dtype=int8 does not apply to a policy started from SmolVLA "
+                                   "(LeRobot's SmolVLA layers read their weights' dtype): use float32, or bfloat16 "
+                                   "on a CPU with native bf16")
             quantize = getattr(getattr(torch.ao, "quantization", None), "quantize_dynamic", None)
             if quantize is None:
                 raise SmolMemError(f"--policy.inference_dtype=int8 needs torch.ao.quantization, which torch "

@@ -39,6 +39,10 @@ def test_unknown_ambiguous_and_clashing_cameras_are_errors_that_say_how_to_map(r
     assert [p.new for p in plan_renames(["laptop"], roles, accept_guesses=True)] == ["front"]
     assert [p.new for p in plan_renames(["wrist", "laptop", "top"], roles, style="numbered", accept_guesses=True)] == [
         "camera3", "camera2", "camera1"]
+    # SmolVLA's pretraining order (top, wrist, side), for a policy started from a SmolVLA checkpoint
+    assert [p.new for p in plan_renames(["side", "wrist", "top"], roles, style="smolvla")] == [
+        "camera3", "camera2", "camera1"]
+    assert [p.new for p in plan_renames(["front", "wrist"], roles, style="smolvla")] == ["camera2", "camera1"]
 
 
 def test_renamed_dataset_reads_the_same_frames_under_the_new_names(recording, tmp_path):

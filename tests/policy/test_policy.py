@@ -207,6 +207,9 @@ def test_camera_errors_and_optional_camera_mask():
     with pytest.raises(SmolMemError, match="unexpected camera.*front.*rename_map"):
         policy.predict_action_chunk(extra)
     masked = make_policy(optional_cameras=["wrist"]).eval()
+    del extra["observation.images.front"], extra["observation.images.wrist"]
+    with pytest.raises(SmolMemError, match="none of the policy's cameras.*rename_map"):
+        masked.predict_action_chunk(extra)
     out = masked.predict_action_chunk(batch)
     assert out.shape == (1, 10, 6) and torch.isfinite(out).all()
     assert masked._observed[1].camera_mask.tolist() == [[True, False]]
