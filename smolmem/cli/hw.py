@@ -53,9 +53,26 @@ def add_parser(sub) -> None:
     a.add_argument("--id", required=True, help="the arm's LeRobot id (its calibration file's name)")
     a.add_argument("--calibration-dir", type=Path, default=None, help="default: LeRobot's calibration folder")
     a.set_defaults(func=cmd_align)
+    u = s.add_parser("setup", help="give each servo its ID and 1 Mbaud, one servo on the bus at a time",
+                     description="For each motor (gripper first, as lerobot-setup-motors asks), connect that servo "
+                                 "alone to the controller board; it is found at any baud rate and given LeRobot's "
+                                 "ID for it. Refused, with nothing written, when more than one servo answers or "
+                                 "replies collide (two servos with one ID), or the servo is not an STS3215.")
+    u.add_argument("--port", required=True, help="the controller board's serial port (smolmem hw find lists them)")
+    u.add_argument("--motor", action="append", default=[], choices=list(_motors()),
+                   help="set up only this motor (repeat; default all six, gripper first)")
+    u.add_argument("--yes", action="store_true", help="do not wait for ENTER before each motor (the servo is "
+                                                      "already connected alone)")
+    u.set_defaults(func=cmd_setup)
     f = s.add_parser("find", help="find the serial ports where SO-arm servos answer (no unplugging needed)")
     f.add_argument("--ports", default=None, help="comma-separated ports to try (default: every USB serial port)")
     f.set_defaults(func=cmd_find)
+
+
+def _motors() -> tuple[str, ...]:
+    from smolmem.schema import MOTOR_NAMES
+
+    return MOTOR_NAMES
 
 
 def parse_fault(text: str):
@@ -132,6 +149,18 @@ def cmd_doctor(args) -> int:
     reports = examine(args.port, ids, args.motor_voltage)
     print(json.dumps(report_dicts(reports), indent=2) if args.json else format_reports(args.port, reports))
     return 0 if all(r.verdict == "ok" for r in reports) else 1
+
+
+def cmd_setup(args) -> int:
+    from smolmem.servo.motor_setup import setup_servo
+
+    motors = args.motor or list(reversed(_motors()))
+    for motor in motors:
+        if not args.yes:
+            input(f"Connect the controller board to the '{motor}' servo only (unplug the others) and press ENTER.")
+        r = setup_servo(args.port, motor)
+        print(f"{motor}: ID {r.old.servo_id} at {r.old.baudrate} baud -> ID {r.servo_id} at {r.baudrate} baud")
+    return 0
 
 
 def cmd_find(args) -> int:

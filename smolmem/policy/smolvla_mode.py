@@ -328,7 +328,13 @@ class SmolVLAMemModel(SmolMemModel):
         shapes = [f"{k}: checkpoint {tuple(v.shape)}, SmolMem {tuple(own[k].shape)}" for k, v in weights.items()
                   if k in own and own[k].shape != v.shape]
         unexpected = sorted(k for k in weights if k not in own)
-        missing = sorted(k for k in own if k not in weights and not k.startswith("memory_read."))
+        # a checkpoint may leave out a tensor tied to one it has (saved once), and the VLM's unused lm_head
+        shared: dict[int, list[str]] = {}
+        for k, v in own.items():
+            shared.setdefault(v.data_ptr(), []).append(k)
+        tied = {k for names in shared.values() if any(n in weights for n in names) for k in names}
+        missing = sorted(k for k in own if k not in weights and k not in tied and not k.startswith("memory_read.")
+                         and ".lm_head." not in f".{k}")
         if shapes or unexpected or missing:
             raise SmolMemError(f"the weights of {source} do not fit the SmolVLA its config.json describes: "
                                f"{'; '.join(shapes[:3])} missing {missing[:4]} unexpected {unexpected[:4]}")

@@ -3,7 +3,11 @@
 Synchronous: when the queue is empty the loop asks for a chunk and waits (the arm stands still meanwhile).
 Asynchronous (SmolVLA's scheme): when the queue falls to `chunk_threshold` of a chunk, the current frame goes
 to the policy in a worker thread while the arm keeps executing the queue; the new chunk's actions are
-aggregated with the queued ones for the same steps (`AGGREGATES`). A frame too similar to the last one sent
+aggregated with the queued ones for the same steps (`AGGREGATES`). The queue counts the actions the arm has
+executed, not ticks (as LeRobot's robot client does): a chunk's first action is the one after the last action
+executed when its frame was taken, and only actions the arm executed meanwhile are dropped. A chunk that took
+longer than the queue lasted, on a slow CPU, still moves the arm on from where it stood, instead of arriving
+stale every time and starving it. A frame too similar to the last one sent
 (joint state within `state_atol` degrees and mean image difference within `image_atol` grey levels) is not
 sent while the queue still outlasts a request's recent latency. A memory policy also gets memory-only frames at multiples of its
 `observe_every` step. A tick with an empty queue holds the last action (the arm holds still) and is
@@ -86,7 +90,8 @@ class EpisodeResult:
 
 
 class ActionQueue:
-    """Actions by step; a new chunk fills steps not yet executed and aggregates where it overlaps."""
+    """Actions by their index among the actions executed; a new chunk fills indices not yet executed and
+    aggregates where it overlaps."""
 
     def __init__(self, aggregate: str):
         self._fn = AGGREGATES[aggregate]
@@ -176,7 +181,8 @@ class ControlLoop:
         hold: np.ndarray | None = None
         period = 1.0 / cfg.fps
         started = t0 = time.perf_counter()
-        step = 0
+        step = 0  # ticks (the episode's frames)
+        executed = 0  # actions taken from the queue (a tick that holds still takes none)
         try:
             while True:
                 tick_start = t0 + step * period
@@ -191,11 +197,11 @@ class ControlLoop:
                 frame = robot_frame(self.robot, obs, self._obs_features)
                 if hold is None:
                     hold = frame[STATE_KEY].copy() if STATE_KEY in frame else None
-                remaining = actions.remaining(step)
+                remaining = actions.remaining(executed)
                 sent = False
                 if step == 0 or (worker is None and remaining == 0):
                     # the first chunk and every synchronous chunk: wait for it
-                    self._act_now(actions, result, frame, step, step == 0, seed)
+                    self._act_now(actions, result, frame, step, executed, step == 0, seed)
                     last_sent, sent = frame, True
                 elif (worker is not None and remaining <= cfg.chunk_threshold * chunk
                       and not worker.act_pending):
@@ -206,22 +212,26 @@ class ControlLoop:
                             and similar(last_sent, frame, cfg.state_atol, cfg.image_atol)):
                         result.skipped_similar += 1
                     else:
-                        worker.submit("act", frame, step, seed)
+                        worker.submit("act", frame, step, seed, executed)
                         last_sent, sent = frame, True
                 if not sent and spec.observe_every and step % spec.observe_every == 0:
                     if worker is None:
                         self._observe_now(result, frame, step, seed)
                     else:
                         worker.submit("observe", frame, step, seed)
-                action = actions.pop(step)
+                action = actions.pop(executed)
                 if action is None:
                     result.empty_ticks += 1
                     action = hold
+                else:
+                    executed += 1
+                    if worker is not None:
+                        worker.executed = executed
                 hold = action
                 self.robot.send_action(dict(zip(self._action_names, (float(a) for a in action), strict=True)))
                 result.actions.append([float(a) for a in action])
                 if self.on_tick is not None:
-                    self.on_tick(step, obs, {"queue": actions.remaining(step + 1),
+                    self.on_tick(step, obs, {"queue": actions.remaining(executed),
                                              "latency_s": result.chunk_latency_s[-1] if result.chunk_latency_s else None,
                                              "gate": result.last_gate})
                 step += 1
@@ -240,19 +250,22 @@ class ControlLoop:
             result.success = bool(outcomes[-1]["success"])
         return result
 
-    def _act_now(self, actions: ActionQueue, result: EpisodeResult, frame, step: int, episode_start: bool,
-                 seed: int) -> None:
+    def _act_now(self, actions: ActionQueue, result: EpisodeResult, frame, step: int, executed: int,
+                 episode_start: bool, seed: int) -> None:
         start = time.perf_counter()
         reply = self.policy.act(frame, step, episode_start=episode_start, seed=seed, task=self.task)
-        _take_chunk(actions, result, reply, time.perf_counter() - start, step)
+        _take_chunk(actions, result, reply, time.perf_counter() - start, executed, executed)
 
     def _observe_now(self, result: EpisodeResult, frame, step: int, seed: int) -> None:
         self.policy.observe(frame, step, seed=seed, task=self.task)
         result.memory_frames += 1
 
 
-def _take_chunk(actions: ActionQueue, result: EpisodeResult, reply: Reply, latency: float, now: int) -> None:
-    actions.add(reply.step, reply.actions, now)
+def _take_chunk(actions: ActionQueue, result: EpisodeResult, reply: Reply, latency: float, first: int,
+                now: int) -> None:
+    """`reply`'s chunk into the queue from action index `first` (the next action when its frame was taken);
+    `now` actions have been executed since."""
+    actions.add(first, reply.actions, now)
     result.chunks += 1
     result.chunk_latency_s.append(latency)
     result.last_gate = reply.memory_gate
@@ -267,29 +280,30 @@ class _Worker:
         self.result = result
         self.act_pending = False
         self.error: BaseException | None = None
-        self.current_step = 0
+        self.executed = 0  # actions the arm has executed, kept current by the control thread
         self._jobs: queue.Queue = queue.Queue()
         self._thread = threading.Thread(target=self._loop, daemon=True)
         self._thread.start()
 
-    def submit(self, kind: str, frame, step: int, seed: int) -> None:
+    def submit(self, kind: str, frame, step: int, seed: int, executed: int = 0) -> None:
+        """Send `frame` (tick `step`); for "act", its chunk starts at action index `executed`."""
         if self.error is not None:
             raise SmolMemError(f"the policy failed: {self.error}") from self.error
         if kind == "act":
             self.act_pending = True
-        self.current_step = step
-        self._jobs.put((kind, frame, step, seed, time.perf_counter()))
+        self._jobs.put((kind, frame, step, seed, executed, time.perf_counter()))
 
     def _loop(self) -> None:
         while True:
             job = self._jobs.get()
             if job is None:
                 return
-            kind, frame, step, seed, submitted = job
+            kind, frame, step, seed, first, submitted = job
             try:
                 if kind == "act":
                     reply = self.policy.act(frame, step, seed=seed)
-                    _take_chunk(self.actions, self.result, reply, time.perf_counter() - submitted, self.current_step)
+                    _take_chunk(self.actions, self.result, reply, time.perf_counter() - submitted, first,
+                                self.executed)
                 else:
                     self.policy.observe(frame, step, seed=seed)
                     self.result.memory_frames += 1

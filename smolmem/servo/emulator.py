@@ -4,9 +4,10 @@
 Each servo keeps its control table (EEPROM writes only with Lock = 0), answers PING, READ, WRITE,
 REG_WRITE/ACTION, SYNC_READ, SYNC_WRITE and RESET as the real one does, and moves its present position
 toward the goal while torque is on (a rate limit, computed when read: an idle bus costs no CPU, the
-serving thread sleeps in `select`). Faults are injected per servo (`Fault`), from tests or
-`smolmem hw emulate --fault`. A `Coupling` lets another model (the MuJoCo twin) take the goals and supply
-the present positions, speeds, loads and currents.
+serving thread sleeps in `select`). A servo reads only what the host sends at the servo's own baud rate
+(the pseudo-terminal's speed setting) and answers at the ID its ID register holds. Faults are injected per
+servo (`Fault`), from tests or `smolmem hw emulate --fault`. A `Coupling` lets another model (the MuJoCo twin)
+take the goals and supply the present positions, speeds, loads and currents.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import contextlib
 import logging
 import os
 import select
+import termios
 import threading
 import time
 import tty
@@ -28,6 +30,9 @@ logger = logging.getLogger(__name__)
 SO_ARM_MOTORS = ("shoulder_pan", "shoulder_lift", "elbow_flex", "wrist_flex", "wrist_roll", "gripper")
 FAULT_KINDS = ("silent", "bad_checksum", "partial", "id_clash", "wrong_model", "wrong_firmware", "overheat",
                "low_voltage", "high_voltage", "overload", "stall")
+# termios speed constant -> baud rate; the STS3215's other rates (250k, 128k) have none (custom speeds)
+TERMIOS_SPEEDS = {getattr(termios, f"B{b}"): b for b in ct.BAUD_RATES.values() if hasattr(termios, f"B{b}")}
+CUSTOM_SPEED = -1
 MAX_SPEED = 3400.0  # steps/s with Goal_Velocity = 0 (an unloaded STS3215 at 12 V: ~0.222 s / 60 deg)
 
 
@@ -273,9 +278,10 @@ class BusServer:
                 # A host that sent another packet has given up on this reply (on a real bus it would have come
                 # within microseconds): sent now, it would be read as the answer to the next request.
                 next_started = bytes(parser.buffer[:2]) == pr.HEADER
+                host = host_baudrate(master) if packets else None
                 for i, p in enumerate(packets):
                     self.packets += 1
-                    reply = self.handle(p)
+                    reply = self.handle(p, host)
                     if reply and i == len(packets) - 1 and not next_started and not _pending(master):
                         self._send(master, reply)
 
@@ -298,9 +304,30 @@ class BusServer:
             reply = reply[:-1] + bytes([(reply[-1] ^ 0x5A) & 0xFF])
         return reply
 
-    def handle(self, p: pr.Packet) -> bytes:
-        """The bytes the bus answers an instruction packet with (empty: no answer)."""
-        ids = list(self.servos) if p.servo_id == pr.BROADCAST_ID else [p.servo_id] if p.servo_id in self.servos else []
+    def handle(self, p: pr.Packet, host_baudrate: int | None = None) -> bytes:
+        """The bytes the bus answers an instruction packet with (empty: no answer). Only servos set to the host's
+        baud rate (`host_baudrate`; None: every servo) read the packet: the others see noise, as on a real bus."""
+        reply = self._answer(p, [i for i, s in self.servos.items() if _hears(s, host_baudrate)])
+        if p.code in (pr.WRITE, pr.SYNC_WRITE, pr.ACTION, pr.RESET):
+            self._renumber()
+        return reply
+
+    def _renumber(self) -> None:
+        """A servo whose ID register was written answers at its new ID from the next packet on; two servos given
+        one ID clash (their replies collide), as real ones do."""
+        if all(s.get("ID") == i for i, s in self.servos.items()):
+            return
+        renumbered: dict[int, EmulatedServo] = {}
+        for s in self.servos.values():
+            s.servo_id = s.get("ID")
+            if s.servo_id in renumbered:
+                renumbered[s.servo_id].add_fault(Fault("id_clash"))
+                continue
+            renumbered[s.servo_id] = s
+        self.servos = renumbered
+
+    def _answer(self, p: pr.Packet, hearing: list[int]) -> bytes:
+        ids = hearing if p.servo_id == pr.BROADCAST_ID else [p.servo_id] if p.servo_id in hearing else []
         if p.code == pr.PING:
             return b"".join(self._status(self.servos[i]) for i in ids)
         if p.code == pr.READ and len(p.params) == 2 and p.servo_id != pr.BROADCAST_ID:
@@ -327,13 +354,13 @@ class BusServer:
         if p.code == pr.SYNC_READ and len(p.params) >= 2:
             address, length = p.params[0], p.params[1]
             return b"".join(self._status(self.servos[i], self.servos[i].read(address, length, self.coupling))
-                            for i in p.params[2:] if i in self.servos)
+                            for i in p.params[2:] if i in hearing)
         if p.code == pr.SYNC_WRITE and len(p.params) >= 2:
             address, length = p.params[0], p.params[1]
             body = p.params[2:]
             for k in range(0, len(body) - length, length + 1):
                 sid = body[k]
-                if sid in self.servos:
+                if sid in hearing:
                     self.servos[sid].write(address, body[k + 1:k + 1 + length], self.coupling)
             return b""
         return b""
@@ -431,6 +458,17 @@ class ServoBus:
         for fd in (self.master, self.slave):
             with contextlib.suppress(OSError):
                 os.close(fd)
+
+
+def host_baudrate(master: int) -> int:
+    """The baud rate the host set on the pseudo-terminal (`CUSTOM_SPEED` for one termios has no constant for)."""
+    return TERMIOS_SPEEDS.get(termios.tcgetattr(master)[5], CUSTOM_SPEED)
+
+
+def _hears(servo: EmulatedServo, host: int | None) -> bool:
+    """Whether `servo` reads what a host at baud rate `host` sends (None: always)."""
+    own = ct.BAUD_RATES.get(servo.get("Baud_Rate"), 1_000_000)
+    return host is None or own == host or (host == CUSTOM_SPEED and own not in TERMIOS_SPEEDS.values())
 
 
 def _pending(fd: int) -> bool:

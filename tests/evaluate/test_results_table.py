@@ -112,3 +112,13 @@ def test_headline_row_that_matches_nothing_names_itself(tmp_path):
     (tmp_path / "headline.json").write_text(json.dumps(spec))
     table = render_headline(tmp_path / "headline.json")
     assert "**7/10 = 70%**" in table and "Test blocks" in table and "Validation" not in table
+
+
+def test_the_from_smolvla_memory_figures_are_the_stored_estimates():
+    """docs/policy.md's and the recipe's GPU memory figures for a fine-tune from SmolVLA are the JSON's."""
+    page = (REPO / "docs" / "policy.md").read_text()
+    recipe = (REPO / "recipes" / "finetune_from_smolvla.sh").read_text()
+    for suffix, in_recipe in (("", True), ("_group4", True), ("_statetrained", False)):
+        peak = json.loads((RESULTS / f"gpu_train_memory_estimate_from_smolvla{suffix}.json").read_text())["peak_gib"]
+        assert f"~{peak:.1f} GiB" in page, (suffix, peak)
+        assert not in_recipe or f"~{peak:.1f} GiB" in recipe, (suffix, peak)

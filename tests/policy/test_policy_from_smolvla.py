@@ -264,3 +264,23 @@ def test_more_action_values_than_the_smolvla_takes_is_a_clear_error(smolvla):
     cfg.output_features = {"action": PolicyFeature(FeatureType.ACTION, (40,))}
     with pytest.raises(SmolMemError, match="actions have 40 values.*at most 32"):
         SmolMemPolicy(cfg)
+
+
+def test_a_checkpoint_without_the_unused_lm_head_loads_and_one_without_an_expert_weight_does_not(smolvla, tmp_path):
+    import shutil
+
+    from safetensors.torch import load_file, save_file
+
+    reference, path = smolvla
+    for name, drop in (("no_head", "model.vlm_with_expert.vlm.lm_head.weight"),
+                       ("no_expert", "model.action_out_proj.weight")):
+        shutil.copytree(path, tmp_path / name)
+        weights = load_file(str(tmp_path / name / "model.safetensors"))
+        del weights[drop]
+        save_file(weights, str(tmp_path / name / "model.safetensors"))
+    noise = torch.randn(2, CHUNK, reference.config.max_action_dim, generator=torch.Generator().manual_seed(10))
+    policy = SmolMemPolicy(smolmem_config(tmp_path / "no_head")).eval()
+    torch.testing.assert_close(policy.predict_action_chunk(batch(), noise=noise.clone()),
+                               reference.predict_action_chunk(batch(), noise=noise.clone()), atol=1e-5, rtol=1e-4)
+    with pytest.raises(SmolMemError, match=r"missing \['action_out_proj.weight'\]"):
+        SmolMemPolicy(smolmem_config(tmp_path / "no_expert"))

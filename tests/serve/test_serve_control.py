@@ -55,6 +55,19 @@ def test_while_the_queue_is_empty_the_arm_holds_its_last_goal():
     assert len(starved) >= result.empty_ticks - 1
 
 
+def test_a_chunk_slower_than_the_queue_still_moves_the_arm_on():
+    """Chunks that take longer than a chunk lasts (a full-size policy on a 2-core CPU): the queue counts executed
+    actions, so a chunk asked for while the arm stood still is executed from its first action, not dropped as
+    stale; the arm keeps making progress between waits instead of stopping after the first chunk."""
+    policy = ScriptedPolicy(chunk=10, latency_s=0.5)  # 15 ticks at 30 fps for a 10-action chunk
+    cfg = LoopConfig(mode="async", realtime=True, fps=30, skip_similar=False, max_steps=90)
+    result = ControlLoop(StillArm(), policy, cfg).run_episode(0, 0)
+    moved = 90 - result.empty_ticks
+    assert moved >= 30, (moved, result.chunks)  # dropping every late chunk as stale would leave 10
+    ramp = np.array(result.actions)[:, 0]
+    assert np.all(np.diff(ramp) >= -1e-6)  # each chunk takes over from where the arm stood: it never goes back
+
+
 def test_a_still_scene_is_not_sent_again_until_the_queue_needs_it():
     class Constant(ScriptedPolicy):
         def act(self, frame, step, **kw):

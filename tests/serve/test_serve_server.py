@@ -182,12 +182,26 @@ def test_a_thousand_bad_requests_are_refused_while_another_robot_keeps_its_rate(
     assert victim.act(frame, 0, episode_start=True).actions.shape == (10, 6)  # and the server still serves
 
 
+class EndlessTwin:
+    """The twin without its episode end, so the loop runs `max_steps` whatever the arm touches while it holds
+    still (a touch of a spot would otherwise end the episode at a time that depends on the machine's load)."""
+
+    def __init__(self, twin):
+        self._twin = twin
+
+    def __getattr__(self, name):
+        if name in ("episode_index", "outcomes"):
+            raise AttributeError(name)
+        return getattr(self._twin, name)
+
+
 def test_after_a_server_restart_the_robot_holds_still_then_goes_on_with_fresh_memory(engine, make_twin):
     first = PolicyServer(engine, port=0).start()
     port = first.port
     twin = make_twin(51)
     policy = RemotePolicy(first.address, robot_type="so101_twin", reconnect_s=30)
-    loop = ControlLoop(twin, policy, LoopConfig(mode="async", realtime=True, fps=30), task=twin.task_instruction)
+    loop = ControlLoop(EndlessTwin(twin), policy, LoopConfig(mode="async", realtime=True, fps=30, max_steps=160),
+                       task=twin.task_instruction)
     servers = {}
 
     def restart():

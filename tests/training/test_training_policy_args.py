@@ -83,3 +83,23 @@ def test_typed_settings_render_as_draccus_reads_them_and_are_checked():
         policy_args(spatial_keypoints="eight")
     for settings in [BASE_SETTINGS, *VARIANTS.values()]:
         policy_args(**settings)
+
+
+def test_smolmem_train_init_from_reaches_both_stages(monkeypatch, tmp_path):
+    """`smolmem train --init-from SMOLVLA` starts both lerobot-train runs from that SmolVLA."""
+    import argparse
+
+    from smolmem.cli import train
+
+    runs = []
+
+    def fake_run(args, out, say):
+        runs.append(args)
+        return out / "checkpoints" / "last" / "pretrained_model"
+
+    monkeypatch.setattr(train, "run_lerobot_train", fake_run)
+    args = argparse.Namespace(output_dir=tmp_path / "runs", preset="smolvlm2-gpu", backbone="nano", device="cuda",
+                              repo_id="you/pick", root=None, world_model_steps=10, steps=20, lerobot_args=[],
+                              init_from="lerobot/smolvla_base")
+    assert train.cmd_train(args) == 0
+    assert len(runs) == 2 and all("--policy.init_from=lerobot/smolvla_base" in r for r in runs)
