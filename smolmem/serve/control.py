@@ -7,11 +7,12 @@ aggregated with the queued ones for the same steps (`AGGREGATES`). The queue cou
 executed, not ticks (as LeRobot's robot client does): a chunk's first action is the one after the last action
 executed when its frame was taken, and only actions the arm executed meanwhile are dropped. A chunk that took
 longer than the queue lasted, on a slow CPU, still moves the arm on from where it stood, instead of arriving
-stale every time and starving it. A frame too similar to the last one sent
-(joint state within `state_atol` degrees and mean image difference within `image_atol` grey levels) is not
-sent while the queue still outlasts a request's recent latency. A memory policy also gets memory-only frames at multiples of its
-`observe_every` step. A tick with an empty queue holds the last action (the arm holds still) and is
-counted.
+stale every time and starving it; and once chunks take longer than a chunk lasts, the loop asks only when the
+queue is empty (asking earlier would only cost actions), so async is never slower than sync. A frame too
+similar to the last one sent (joint state within `state_atol` degrees and mean image difference within
+`image_atol` grey levels) is not sent while the queue still outlasts a request's recent latency. A memory
+policy also gets memory-only frames at multiples of its `observe_every` step. A tick with an empty queue holds
+the last action (the arm holds still) and is counted.
 """
 
 from __future__ import annotations
@@ -151,6 +152,7 @@ class ControlLoop:
         self.config = config
         self.task = task
         self.on_tick = on_tick
+        self._slow_warned = False
         self._obs_features = hw_to_dataset_features(robot.observation_features, "observation")
         self._action_names = list(hw_to_dataset_features(robot.action_features, "action")["action"]["names"])
         spec = policy.spec
@@ -203,7 +205,7 @@ class ControlLoop:
                     # the first chunk and every synchronous chunk: wait for it
                     self._act_now(actions, result, frame, step, executed, step == 0, seed)
                     last_sent, sent = frame, True
-                elif (worker is not None and remaining <= cfg.chunk_threshold * chunk
+                elif (worker is not None and remaining <= self._ask_at(result, chunk)
                       and not worker.act_pending):
                     # a similar frame is skipped only while the queue outlasts a request's latency
                     latency = max(result.chunk_latency_s[-5:], default=0.5)
@@ -249,6 +251,21 @@ class ControlLoop:
         if start_episode_index is not None and outcomes:
             result.success = bool(outcomes[-1]["success"])
         return result
+
+    def _ask_at(self, result: EpisodeResult, chunk: int) -> float:
+        """Async: how few queued actions trigger the next request. `chunk_threshold` of a chunk while chunks come
+        faster than a chunk lasts; once they take longer, none (ask when the queue is empty, as sync does): what
+        the arm executes while a chunk is computed is dropped from it, so asking early only costs actions."""
+        recent = sorted(result.chunk_latency_s[-3:])
+        if recent and recent[len(recent) // 2] * self.config.fps > chunk:
+            if not self._slow_warned:
+                logger.warning("a chunk takes %.1f s, longer than the %.1f s it lasts at %g fps: asking for the next "
+                               "one when the queue is empty. A faster policy keeps the arm moving (the nano "
+                               "backbone, fewer --denoise-steps, a GPU) or a lower --fps",
+                               recent[len(recent) // 2], chunk / self.config.fps, self.config.fps)
+                self._slow_warned = True
+            return 0.0
+        return self.config.chunk_threshold * chunk
 
     def _act_now(self, actions: ActionQueue, result: EpisodeResult, frame, step: int, executed: int,
                  episode_start: bool, seed: int) -> None:

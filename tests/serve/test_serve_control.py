@@ -64,6 +64,8 @@ def test_a_chunk_slower_than_the_queue_still_moves_the_arm_on():
     result = ControlLoop(StillArm(), policy, cfg).run_episode(0, 0)
     moved = 90 - result.empty_ticks
     assert moved >= 30, (moved, result.chunks)  # dropping every late chunk as stale would leave 10
+    # once chunks are known to be slower than the queue, the next one is asked for when the queue is empty
+    assert all(b - a >= 20 for a, b in zip(policy.acts[2:], policy.acts[3:], strict=False)), policy.acts
     ramp = np.array(result.actions)[:, 0]
     assert np.all(np.diff(ramp) >= -1e-6)  # each chunk takes over from where the arm stood: it never goes back
 
