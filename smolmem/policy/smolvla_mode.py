@@ -94,13 +94,14 @@ def smolvla_config_of(config: SmolMemConfig):
     import draccus
     from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
 
-    if config.smolvla_config:
-        cfg = draccus.decode(SmolVLAConfig, json.loads(config.smolvla_config))
-    else:
+    fresh = not config.smolvla_config
+    if fresh:
         cfg = read_smolvla_config(config.init_from)
         cfg.load_vlm_weights = False  # every weight comes from the SmolVLA checkpoint
         config.smolvla_config = json.dumps(draccus.encode(cfg))
-    _take_cameras(config, cfg)
+    else:
+        cfg = draccus.decode(SmolVLAConfig, json.loads(config.smolvla_config))
+    _take_cameras(config, cfg, warn=fresh)
     cfg.chunk_size = config.chunk_size  # SmolVLA's weights do not depend on it
     cfg.device = config.device
     config.backbone = "smolvlm2"
@@ -110,11 +111,11 @@ def smolvla_config_of(config: SmolMemConfig):
     return cfg
 
 
-def _take_cameras(config: SmolMemConfig, smolvla) -> None:
+def _take_cameras(config: SmolMemConfig, smolvla, warn: bool) -> None:
     """Put the dataset's cameras in the SmolVLA's slots: its camera order is the prefix order its pretraining saw
     (`observation.images.camera1..3` for lerobot/smolvla_base). A fresh policy keeps the dataset's camera names
     (lerobot-train applies no rename map to one); names that are the SmolVLA's take its order, others take its
-    slots in the dataset's order, with a warning that says how to rename them."""
+    slots in the dataset's order, with a warning (`warn`: when training starts) that says how to rename them."""
     from lerobot.configs import FeatureType
 
     own = [k for k, f in config.input_features.items() if f.type is FeatureType.VISUAL]
@@ -125,6 +126,8 @@ def _take_cameras(config: SmolMemConfig, smolvla) -> None:
         cams = {k: config.input_features[k] for k in theirs if k in own}
         rest = {k: f for k, f in config.input_features.items() if k not in cams}
         config.input_features = {**cams, **rest}
+        return
+    if not warn:  # a saved checkpoint: its cameras were placed when it was trained
         return
     slots = ", ".join(f"{a} -> {b}" for a, b in zip(own, theirs, strict=False))
     logger.warning("the dataset's cameras are not named as the SmolVLA's (%s); they take its camera slots in the "
