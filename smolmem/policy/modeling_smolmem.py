@@ -64,21 +64,19 @@ class SmolMemPolicy(PreTrainedPolicy):
                  **kwargs):
         super().__init__(config)
         config.validate_features()
-        from_smolvla = bool(config.init_from or config.smolvla_config)
-        # a fresh start reads SmolVLA's weights; a saved checkpoint carries its SmolVLA config and weights
-        load_smolvla = from_smolvla and not config.smolvla_config
-        if from_smolvla:  # SmolVLA's camera order and tokenizer (smolvla_mode.py)
-            from smolmem.policy.smolvla_mode import smolvla_config_of
+        smolvla = None
+        if config.init_from or config.smolvla_config:  # SmolVLA's network, camera order and tokenizer
+            from smolmem.policy.smolvla_mode import build_from_smolvla, smolvla_config_of
 
-            smolvla_config_of(config)
+            # a fresh start reads SmolVLA's weights; a saved checkpoint carries its SmolVLA config and weights
+            load_smolvla = not config.smolvla_config
+            smolvla = smolvla_config_of(config)
         self.config = config
         self.camera_keys = config.camera_keys
         self.state_dim = config.robot_state_feature.shape[0] if config.robot_state_feature else 0
         self.action_dim = config.action_feature.shape[0]
-        if from_smolvla:
-            from smolmem.policy.smolvla_mode import build_from_smolvla
-
-            self.model = build_from_smolvla(config, self.action_dim, len(self.camera_keys), load_smolvla)
+        if smolvla is not None:
+            self.model = build_from_smolvla(config, smolvla, self.action_dim, len(self.camera_keys), load_smolvla)
         else:
             self.model = SmolMemModel(config, max(1, self.state_dim), self.action_dim, len(self.camera_keys))
         meta = kwargs.get("dataset_meta")

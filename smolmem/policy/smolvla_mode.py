@@ -18,6 +18,7 @@ import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 import torch.nn.functional as F
@@ -30,6 +31,9 @@ from smolmem.policy.backbone import TOKENS_PER_FRAME, Backbone, PrefixEncoding
 from smolmem.policy.configuration_smolmem import SmolMemConfig
 from smolmem.policy.expert import RMSNorm
 from smolmem.policy.model import SmolMemModel
+
+if TYPE_CHECKING:
+    from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
 
 logger = logging.getLogger(__name__)
 
@@ -111,7 +115,7 @@ def smolvla_config_of(config: SmolMemConfig):
     return cfg
 
 
-def _take_cameras(config: SmolMemConfig, smolvla, warn: bool) -> None:
+def _take_cameras(config: SmolMemConfig, smolvla: SmolVLAConfig, warn: bool) -> None:
     """Put the dataset's cameras in the SmolVLA's slots: its camera order is the prefix order its pretraining saw
     (`observation.images.camera1..3` for lerobot/smolvla_base). A fresh policy keeps the dataset's camera names
     (lerobot-train applies no rename map to one); names that are the SmolVLA's take its order, others take its
@@ -299,14 +303,14 @@ class SmolVLAExpert(nn.Module):
 class SmolVLAMemModel(SmolMemModel):
     """`SmolMemModel` whose backbone and expert are a SmolVLA's; memory and world model as SmolMem's."""
 
-    def __init__(self, config: SmolMemConfig, action_dim: int, num_cameras: int):
+    def __init__(self, config: SmolMemConfig, svla: SmolVLAConfig, action_dim: int, num_cameras: int):
+        """`svla`: the SmolVLA config that `smolvla_config_of(config)` gave."""
         nn.Module.__init__(self)
         if config.spatial_keypoints or config.use_environment_state:
             raise SmolMemError("--policy.init_from builds SmolVLA's network, which has no spatial readout or "
                                "environment-state token: leave --policy.spatial_keypoints and "
                                "--policy.use_environment_state at their defaults")
         self.config = config
-        svla = smolvla_config_of(config)
         if action_dim > svla.max_action_dim:
             raise SmolMemError(f"the dataset's actions have {action_dim} values and the SmolVLA checkpoint takes at "
                                f"most {svla.max_action_dim} (max_action_dim)")
@@ -373,11 +377,11 @@ class SmolVLAMemModel(SmolMemModel):
         return out[..., :action_dim]
 
 
-def build_from_smolvla(config: SmolMemConfig, action_dim: int, num_cameras: int,
+def build_from_smolvla(config: SmolMemConfig, svla: SmolVLAConfig, action_dim: int, num_cameras: int,
                        load_weights: bool) -> SmolVLAMemModel:
-    """The network for `--policy.init_from`, with the SmolVLA checkpoint's weights when `load_weights` (a fresh
-    start; a saved SmolMem checkpoint carries them)."""
-    model = SmolVLAMemModel(config, action_dim, num_cameras)
+    """The network for `--policy.init_from` from the SmolVLA config `svla`, with the SmolVLA checkpoint's weights
+    when `load_weights` (a fresh start; a saved SmolMem checkpoint carries them)."""
+    model = SmolVLAMemModel(config, svla, action_dim, num_cameras)
     if load_weights:
         model.load_smolvla(read_smolvla_weights(config.init_from), config.init_from)
     return model
