@@ -67,6 +67,9 @@ class LayoutPerceptionConfig:
     # pose, and nothing moves). None: the calibration is trusted as it is
     reference_uv: list[float] | None = None
     max_reference_px: float = 8.0
+    # With a calibrated camera: at inference, its image is also read moved by this many whole pixels each way
+    # (the 8 neighbours of no move) and the nine readings averaged (test-time augmentation; 0: read once)
+    test_shift_px: int = 0
     # environment_state values that never varied in training (PickPlace's cube height at the first frame), predicted
     # exactly: a policy's normaliser divides them by a standard deviation of ~1e-10, so any error would explode
     constant_state: list[float | None] = field(default_factory=lambda: [None] * len(ENVIRONMENT_STATE_NAMES))
@@ -95,6 +98,16 @@ def decode_targets(targets: np.ndarray) -> np.ndarray:
     yaw = np.arctan2(targets[:, 3], targets[:, 4]) / 4
     return np.stack([targets[:, 0], targets[:, 1], targets[:, 2], yaw, targets[:, 5], targets[:, 6]],
                     axis=1).astype(np.float32)
+
+
+def shift_image(image: Tensor, dx: int, dy: int) -> Tensor:
+    """(..., H, W) image whose content moves right by `dx` and down by `dy` whole pixels, edges replicated."""
+    pad = max(abs(dx), abs(dy))
+    if not pad:
+        return image
+    h, w = image.shape[-2:]
+    padded = nn.functional.pad(image, (pad, pad, pad, pad), mode="replicate")
+    return padded[..., pad - dy: pad - dy + h, pad - dx: pad - dx + w]
 
 
 def grid_coordinates(size: int, device=None, dtype=None) -> Tensor:
@@ -261,13 +274,14 @@ class LayoutPerception(nn.Module):
         return torch.cat([h[0], h[1]], dim=-1)
 
     def forward(self, images: dict[str, Tensor], token_ids: Tensor, lengths: Tensor, return_maps: bool = False,
-                crop_centres: dict[str, Tensor] | None = None,
-                references: Tensor | None = None) -> Tensor | tuple[Tensor, dict[str, Tensor]]:
+                crop_centres: dict[str, Tensor] | None = None, references: Tensor | None = None,
+                shift: Tensor | None = None) -> Tensor | tuple[Tensor, dict[str, Tensor]]:
         """Normalised targets (B, 7) from float images (B, 3, H, W) in [0, 1]; with `return_maps`, also each
         camera's keypoint score maps (keypoint 0 is trained onto the object, 1 onto the goal, 2 onto the arm's tool
         when the perception corrects its calibration by it). The yaw windows sit where keypoint 0 peaks, or at
         `crop_centres` (B, 2 per camera; NaN rows: the peak). `references` (B, 2): where the calibration puts the
-        tool in each image (training frames; default: `reference_uv`)."""
+        tool in each image (training frames; default: `reference_uv`). `shift` (B, 2), in [-1, 1] image units: how
+        far the calibrated camera's image was moved (test-time augmentation); its points are moved back."""
         text = self.encode_text(token_ids, lengths)
         points, maps, seen, located, tool = [], {}, [], None, None
         geometric = self.config.calibrated["camera"] if self.config.calibrated else None
@@ -291,8 +305,23 @@ class LayoutPerception(nn.Module):
             yaw = TARGET_NAMES.index("object.sin4yaw")
             out = torch.cat([out[:, :yaw], self.yaw_head(torch.cat(seen, dim=-1)), out[:, yaw + 2:]], dim=-1)
         if self.config.calibrated:
-            out = self._place_by_geometry(out, maps[geometric], located, references, tool)
+            out = self._place_by_geometry(out, maps[geometric], located, references, tool, shift)
         return (out, maps) if return_maps else out
+
+    def averaged(self, images: dict[str, Tensor], token_ids: Tensor, lengths: Tensor) -> Tensor:
+        """Normalised targets (B, 7) as `forward` gives them, averaged over the calibrated camera's image moved by
+        `test_shift_px` each way (`forward` alone when that is 0 or no camera is calibrated)."""
+        px = self.config.test_shift_px
+        if not px or not self.config.calibrated:
+            return self(images, token_ids, lengths)
+        cam, size = self.config.calibrated["camera"], self.config.image_size
+        outs = []
+        for dy in (-px, 0, px):
+            for dx in (-px, 0, px):
+                moved = {**images, cam: shift_image(images[cam], dx, dy)}
+                shift = torch.tensor([dx, dy], dtype=images[cam].dtype).mul(2 / size).expand(len(token_ids), 2)
+                outs.append(self(moved, token_ids, lengths, shift=shift))
+        return torch.stack(outs).mean(0)
 
     def camera_offset(self, maps: Tensor, references: Tensor | None = None, tool: Tensor | None = None) -> Tensor:
         """(B, 2) how far from where the calibration puts it the arm's tool appears (`tool`, where the locator found
@@ -316,11 +345,15 @@ class LayoutPerception(nn.Module):
         return xy - self.config.object_ahead * torch.stack([torch.cos(yaw), torch.sin(yaw)], dim=-1)
 
     def _place_by_geometry(self, out: Tensor, maps: Tensor, located: Tensor | None = None,
-                           references: Tensor | None = None, tool: Tensor | None = None) -> Tensor:
+                           references: Tensor | None = None, tool: Tensor | None = None,
+                           shift: Tensor | None = None) -> Tensor:
         """Normalised outputs with the object's and the goal's (x, y) from the calibrated camera's keypoints (the
         object's: where the locator found it, when there is one), moved by the camera's offset the arm shows."""
         cam = self.config.calibrated
         uv = [peak_point(maps[:, 0]) if located is None else located, peak_point(maps[:, 1])]
+        if shift is not None:  # where the points are in the image as it was taken
+            uv = [point - shift for point in uv]
+            tool = (peak_point(maps[:, 2]) if tool is None else tool) - shift
         if self.config.reference_uv is not None:
             offset = self.camera_offset(maps, references, tool)
             uv = [point - offset for point in uv]
@@ -358,7 +391,7 @@ class LayoutPerception(nn.Module):
             logger.warning("the layout perception never saw the word(s) %s in training; it reads them as unknown",
                            unknown)
         ids, lengths = self.batch_tokens([instruction])
-        out = self(tensors, ids, lengths) * self.std + self.mean
+        out = self.averaged(tensors, ids, lengths) * self.std + self.mean
         return self.config.fix_constants(decode_targets(out.numpy()))[0]
 
     def save(self, folder: str | Path) -> Path:

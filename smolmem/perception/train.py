@@ -26,6 +26,7 @@ from smolmem.perception.model import (
     encode_targets,
     grid_coordinates,
     position_error_cm,
+    shift_image,
     words,
 )
 from smolmem.schema import OBJECT_Z, task_id
@@ -133,7 +134,7 @@ def predict_frames(model: LayoutPerception, frames: LayoutFrames, batch: int = 1
     for start in range(0, len(frames), batch):
         index = np.arange(start, min(start + batch, len(frames)))
         ids, lengths = model.batch_tokens([frames.instructions[i] for i in index])
-        pred = model(_tensors(frames, index, model.config.cameras), ids, lengths) * model.std + model.mean
+        pred = model.averaged(_tensors(frames, index, model.config.cameras), ids, lengths) * model.std + model.mean
         out.append(model.config.fix_constants(decode_targets(pred.numpy())))
     return np.concatenate(out)
 
@@ -296,11 +297,9 @@ def shift_calibrated(model: LayoutPerception, images: dict[str, torch.Tensor], p
     bad = torch.isnan(moved).any(-1).any(-1) | (moved.abs() > 0.95).any(-1).any(-1)
     shift[bad] = 0
     moved = uv + shift[:, None] * 2 / size
-    pad = max_px
-    padded = torch.nn.functional.pad(images[cam], (pad, pad, pad, pad), mode="replicate")
     out = torch.empty_like(images[cam])
-    for i, (dx, dy) in enumerate(shift.long().tolist()):  # content moves right by dx, down by dy
-        out[i] = padded[i, :, pad - dy: pad - dy + size, pad - dx: pad - dx + size]
+    for i, (dx, dy) in enumerate(shift.long().tolist()):
+        out[i] = shift_image(images[cam][i], dx, dy)
     targets = targets.clone()
     for k, name in enumerate(("object", "goal")):
         j = TARGET_NAMES.index(f"{name}.x")

@@ -91,7 +91,7 @@ class PerceivedLayout(nn.Module):
             raise SmolMemError("the policy's layout perception needs the instruction of every sample (the batch's "
                                "'task' strings): run the batch through the policy's preprocessor")
         ids, lengths = self.perception.batch_tokens([str(t) for t in tasks])
-        out = self.perception(images, ids, lengths) * self.perception.std + self.perception.mean
+        out = self.perception.averaged(images, ids, lengths) * self.perception.std + self.perception.mean
         state = torch.from_numpy(self.perception.config.fix_constants(decode_targets(out.numpy())))
         state = state.to(self.state_mean.device)
         return (state - self.state_mean) / (self.state_std + NORMALIZER_EPS)

@@ -327,3 +327,49 @@ def test_the_arm_in_the_image_corrects_a_camera_knocked_off_its_calibration():
     assert (moved - still).norm() > 0.005  # the object moved back by the camera's offset, ~1.8 cm of table a cell
     far = model.camera_offset(maps_with_tool_at(col + 3, row))  # 10 px off: not the start pose
     assert torch.equal(far, torch.zeros(1, 2))
+
+
+def test_reading_a_shifted_image_puts_the_object_where_the_unshifted_one_does():
+    """Test-time shifts: the image moved by whole pixels, its points moved back by as much, so every reading
+    estimates the same place (the camera's offset the arm shows is not taken for a camera that moved)."""
+    import torch
+
+    from smolmem.perception.model import PAD, UNK, LayoutPerception, LayoutPerceptionConfig, grid_coordinates, shift_image
+    from smolmem.perception.train import camera_model
+
+    image = torch.zeros(1, 3, 8, 8)
+    image[0, :, 2, 3] = 1.0
+    moved = shift_image(image, 2, -1)  # right by 2, up by 1
+    assert moved[0, 0, 1, 5] == 1.0 and moved.sum() == 3.0 and torch.equal(shift_image(image, 0, 0), image)
+
+    size = 64
+    config = LayoutPerceptionConfig(cameras=["top"], image_size=size, channels=8, keypoints=3, vocab=[PAD, UNK],
+                                    yaw_crops={}, calibrated=camera_model("so101", "top"), plane_z=[0.014, 0.0],
+                                    reference_uv=[0.0, -0.5], max_reference_px=8.0)
+    model = LayoutPerception(config)
+    cells = grid_coordinates(16)
+    col, row = int(cells.abs().argmin()), int((cells + 0.5).abs().argmin())
+
+    def maps_moved_by(cells_right: int) -> torch.Tensor:
+        maps = torch.full((1, 3, 16, 16), -30.0)
+        maps[0, 0, 8, 6 + cells_right] = 30.0
+        maps[0, 1, 4, 9 + cells_right] = 30.0
+        maps[0, 2, row, col + 1 + cells_right] = 30.0  # the tool a few pixels off its calibrated place
+        return maps
+
+    still = model._place_by_geometry(torch.zeros(1, 7), maps_moved_by(0))
+    two_cells = torch.tensor([[8 * 2 / size, 0.0]])  # 8 pixels of a 64-pixel image
+    shifted = model._place_by_geometry(torch.zeros(1, 7), maps_moved_by(2), shift=two_cells)
+    torch.testing.assert_close(shifted, still)
+    # unaccounted for, the move puts the tool 12 px off: read as the arm out of its start pose, nothing corrected
+    assert (model._place_by_geometry(torch.zeros(1, 7), maps_moved_by(2)) - still).abs().max() > 0.05
+
+    ids, lengths = model.batch_tokens(["pick"])
+    images = {"top": torch.rand(1, 3, size, size)}
+    with torch.no_grad():
+        torch.testing.assert_close(model.averaged(images, ids, lengths), model(images, ids, lengths))
+        model.config.test_shift_px = 2
+        readings = [model({"top": shift_image(images["top"], dx, dy)}, ids, lengths,
+                          shift=torch.tensor([[dx * 2 / size, dy * 2 / size]]))
+                    for dy in (-2, 0, 2) for dx in (-2, 0, 2)]
+        torch.testing.assert_close(model.averaged(images, ids, lengths), torch.stack(readings).mean(0))

@@ -1,0 +1,98 @@
+"""How far a layout perception's cube and goal are from the twin's truth on fresh layouts, read once, read with
+test-time shifts, or as the average of several perceptions. Diagnosis only: the truth comes from the simulator,
+which no training or evaluation of the product route sees. Prints a table, writes JSON.
+
+    .venv/bin/python benchmarks/perception_error.py outputs/recipes/so101_pixels_from_recording/perception/model \\
+        [more perception folders: also their average] --shifts 0,1,2 --seed 100000 --layouts 200
+
+The truth is moved to what the perception predicts: the grasp point, `object_ahead` behind the cube along its
+heading (a recording's labels are where the gripper closed). Use the validation seed block (100000, …) to choose a
+setting; the test block is for reporting a policy's success, not for this.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+
+def errors(pred: np.ndarray, true: np.ndarray) -> dict[str, float]:
+    from smolmem.perception.model import position_error_cm
+    from smolmem.schema import OBJECT_XY
+
+    cube = 100 * np.linalg.norm(pred[:, OBJECT_XY] - true[:, OBJECT_XY], axis=1)
+    rms = position_error_cm(pred, true)
+    return {"cube_median_cm": round(float(np.median(cube)), 3), "cube_p90_cm": round(float(np.quantile(cube, 0.9)), 3),
+            "within_1cm_pc": round(100 * float(np.mean(cube <= 1.0)), 1),
+            "goal_xy_rms_cm": round(rms["goal_xy_cm"], 3), "yaw_rms_deg": round(rms["object_yaw_deg"], 2)}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("perceptions", nargs="+", type=Path, help="layout perception model folders")
+    p.add_argument("--robot", default="so101")
+    p.add_argument("--task", default="PickPlace")
+    p.add_argument("--seed", type=int, default=100000, help="first layout seed (default: the validation block)")
+    p.add_argument("--layouts", type=int, default=200)
+    p.add_argument("--shifts", default="0,1,2", help="test_shift_px values to compare (comma-separated)")
+    p.add_argument("--out", type=Path, default=Path("benchmarks/results/perception_error.json"))
+    args = p.parse_args()
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import torch
+
+    from smolmem.numerics.cpu import machine_record
+    from smolmem.perception.data import render_layouts
+    from smolmem.perception.model import LayoutPerception, decode_targets
+    from smolmem.perception.train import _tensors
+    from smolmem.schema import OBJECT_XY, OBJECT_YAW
+
+    torch.set_num_threads(os.cpu_count() or 1)
+    models = [LayoutPerception.load(f) for f in args.perceptions]
+    first = models[0].config
+    frames = render_layouts(args.task, args.robot, list(range(args.seed, args.seed + args.layouts)), first.cameras,
+                            first.image_size, desc="render layouts")
+    truth = frames.states.copy()
+    yaw = truth[:, OBJECT_YAW]
+    truth[:, OBJECT_XY] -= first.object_ahead * np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
+
+    def normalised(model: LayoutPerception, shift: int) -> np.ndarray:
+        model.config.test_shift_px = shift
+        out = []
+        with torch.no_grad():
+            for start in range(0, len(frames), 64):
+                index = np.arange(start, min(start + 64, len(frames)))
+                ids, lengths = model.batch_tokens([frames.instructions[i] for i in index])
+                out.append((model.averaged(_tensors(frames, index, model.config.cameras), ids, lengths)
+                            * model.std + model.mean).numpy())
+        return np.concatenate(out)
+
+    def state(model: LayoutPerception, targets: np.ndarray) -> np.ndarray:
+        return model.config.fix_constants(decode_targets(targets))
+
+    rows = []
+    for shift in [int(s) for s in args.shifts.split(",")]:
+        outs = [normalised(m, shift) for m in models]
+        for folder, model, out in zip(args.perceptions, models, outs, strict=True):
+            rows.append({"perception": str(folder), "test_shift_px": shift, **errors(state(model, out), truth)})
+        if len(models) > 1:
+            rows.append({"perception": f"average of {len(models)}", "test_shift_px": shift,
+                         **errors(state(first, np.mean(outs, axis=0)), truth)})
+    print(f"{'perception':<60} {'shift':>5} {'cube med':>8} {'p90':>6} {'<=1cm':>6} {'goal':>6} {'yaw':>6}")
+    for r in rows:
+        print(f"{r['perception'][-60:]:<60} {r['test_shift_px']:>5} {r['cube_median_cm']:>8.2f} "
+              f"{r['cube_p90_cm']:>6.2f} {r['within_1cm_pc']:>5.0f}% {r['goal_xy_rms_cm']:>6.2f} {r['yaw_rms_deg']:>6.1f}")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps({"meta": {**machine_record(), "task": args.task, "robot": args.robot,
+                                             "seeds": [args.seed, args.seed + args.layouts],
+                                             "what": "layout perception error against the twin's truth "
+                                                     "(grasp point), diagnosis only"},
+                                    "rows": rows}, indent=2))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
