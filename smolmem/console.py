@@ -25,6 +25,9 @@ def quiet_libraries() -> None:
         import av.logging
 
         av.logging.set_level(av.logging.ERROR)
+        # LeRobot's encoders hand libav its own stderr logger back when they finish
+        # (`restore_default_callback`), which prints at libav's level, not PyAV's
+        av.logging.set_libav_level(av.logging.ERROR)
     except ImportError:
         pass
     try:

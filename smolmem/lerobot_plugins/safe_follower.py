@@ -6,12 +6,15 @@ present position and a velocity limit (`smolmem.servo.safety`); a torque limit o
 gripper; stall protection (over-current while missing the goal: torque off on every joint, latched, an
 error naming the joint); voltage and temperature read once a second with warnings and a stop; torque off on
 any exception or Ctrl-C in a command; on disconnect, back to the pose the arm had at connect, then torque
-off; and a servo that does not answer is named with its ID, port and likely causes.
+off; and a servo that does not answer is named with its ID, port and likely causes. A port that does not
+exist or that another driver holds (`smolmem.servo.port_lock`), and a calibration file that is missing or was
+made for other servos, are one-line errors at connect where no one can answer LeRobot's calibration prompts.
 """
 
 from __future__ import annotations
 
 import logging
+import sys
 import time
 from dataclasses import dataclass
 
@@ -22,6 +25,7 @@ from lerobot.utils.decorators import check_if_not_connected
 from smolmem.errors import SmolMemError
 from smolmem.schema import POSITION_SUFFIX, motor_feature, motor_of
 from smolmem.servo.control_table import FIELDS, RESOLUTION
+from smolmem.servo.port_lock import PortLock
 from smolmem.servo.protocol import error_text
 from smolmem.servo.safety import CommandLimiter, HealthThresholds, SafetyLimits, StallDetector, no_status_message
 
@@ -63,14 +67,26 @@ class SmolMemSOFollower(SOFollower):
         self._last_health = 0.0
         self._warned: set[tuple[str, str]] = set()
         self.alignment = None
+        self.port_lock = PortLock(config.port)
+        self._connecting = False
 
     def connect(self, calibrate: bool = True) -> None:
         if self.config.twin_alignment:
             from smolmem.servo.alignment import TwinAlignment, alignment_path
 
             self.alignment = TwinAlignment.load(alignment_path(self.calibration_fpath))
+        self.port_lock.acquire()
+        try:
+            self._connect_bus(calibrate)
+        except BaseException:
+            self._close_quietly()
+            self.port_lock.release()
+            raise
+
+    def _connect_bus(self, calibrate: bool) -> None:
         for attempt in (1, 2):  # one retry: a reply lost once is not a broken arm
             try:
+                self._connecting = True
                 super().connect(calibrate)
                 break
             except (ConnectionError, RuntimeError) as err:
@@ -79,6 +95,8 @@ class SmolMemSOFollower(SOFollower):
                 if why is not None:
                     raise SmolMemError(why) from err
                 logger.info("%s: a servo missed a reply while connecting; trying once more", self)
+            finally:
+                self._connecting = False
         self._limiter = CommandLimiter(self.limits, self.envelope())
         for motor in self.bus.motors:
             self.bus.write("Torque_Limit", motor, int(self.limits.of("torque_limit", motor)))
@@ -86,6 +104,38 @@ class SmolMemSOFollower(SOFollower):
         self._goal = dict(self._rest)
         self.stall.reset()
         self.check_health(force=True)
+
+    def calibrate(self) -> None:
+        """LeRobot's interactive calibration. Reached from `connect` (no calibration file, or one the servos do
+        not hold): with no terminal to answer its prompts, an error that says which and how to calibrate; in a
+        terminal, LeRobot's prompts, after a warning that says what differs."""
+        if self._connecting:
+            problem = self.calibration_problem()
+            if not sys.stdin or not sys.stdin.isatty():
+                raise SmolMemError(f"{problem}. Calibrate this arm once, in a terminal: lerobot-calibrate "
+                                   f"--robot.type=so101_follower --robot.port={self.config.port} --robot.id={self.id} "
+                                   "(so100_follower for an SO-100; or pass the --robot.id it was calibrated under)")
+            logger.warning("%s", problem)
+        super().calibrate()
+
+    def calibration_problem(self) -> str:
+        """Why the calibration file cannot be used as it is: missing, or what the servos hold instead."""
+        if not self.calibration:
+            return f"{self} has no calibration: {self.calibration_fpath} does not exist"
+        held = self.bus.read_calibration()
+        differ = []
+        for motor, cal in self.calibration.items():
+            servo = held.get(motor)
+            for what, name in (("homing_offset", "homing offset"), ("range_min", "range min"),
+                               ("range_max", "range max")):
+                if servo is not None and getattr(cal, what) != getattr(servo, what):
+                    differ.append(f"{motor} {name} {getattr(cal, what)} in the file, {getattr(servo, what)} on "
+                                  "the servo")
+                    break
+        shown = "; ".join(differ[:3]) + (f"; and {len(differ) - 3} more" if len(differ) > 3 else "")
+        return (f"the calibration file {self.calibration_fpath} does not match the servos on {self.config.port} "
+                f"({shown or 'other motors'}): it was made for another arm, or these servos were calibrated "
+                "again since")
 
     def configure(self) -> None:
         """LeRobot's configuration, and the goals set to where the joints are: enabling torque never jumps to a
@@ -241,7 +291,10 @@ class SmolMemSOFollower(SOFollower):
             if self.config.return_to_rest and self._rest and not self.stall.latched and self.bus.is_connected:
                 self._return_to_rest()
         finally:
-            super().disconnect()
+            try:
+                super().disconnect()
+            finally:
+                self.port_lock.release()
 
     def _return_to_rest(self, timeout_s: float = 4.0) -> None:
         deadline = time.monotonic() + timeout_s

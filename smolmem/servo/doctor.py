@@ -15,6 +15,7 @@ from smolmem.errors import SmolMemError
 from smolmem.servo import control_table as ct
 from smolmem.servo import protocol as pr
 from smolmem.servo.emulator import SO_ARM_MOTORS
+from smolmem.servo.port_lock import PortLock
 from smolmem.servo.safety import NO_STATUS_CAUSES, HealthThresholds
 
 PORT_PATTERNS = ("/dev/ttyACM*", "/dev/ttyUSB*", "/dev/tty.usbmodem*", "/dev/tty.usbserial*", "/dev/cu.usbmodem*")
@@ -42,13 +43,17 @@ class _Sdk:
         import scservo_sdk as scs
 
         self.scs = scs
+        self.lock = PortLock(port)
+        self.lock.acquire()  # a driver running on this port: not pinged under it
         self.port = scs.PortHandler(port)
         try:
             opened = self.port.openPort()
         except Exception as err:  # pyserial: busy, permission, missing
+            self.lock.release()
             raise SmolMemError(f"cannot open {port}: {err} (is another program using it? on Linux, are you in the "
                                "dialout group?)") from err
         if not opened or not self.port.setBaudRate(baudrate):
+            self.close()
             raise SmolMemError(f"cannot open {port} at {baudrate} baud")
         self.ph = scs.PacketHandler(0)
 
@@ -66,6 +71,7 @@ class _Sdk:
 
     def close(self) -> None:
         self.port.closePort()
+        self.lock.release()
 
 
 def examine(port: str, ids: list[int] | None = None, motor_voltage: float = 7.4) -> list[ServoReport]:

@@ -19,6 +19,7 @@ from smolmem.errors import SmolMemError
 from smolmem.schema import MOTOR_NAMES
 from smolmem.servo import control_table as ct
 from smolmem.servo import protocol as pr
+from smolmem.servo.port_lock import PortLock
 from smolmem.servo.safety import NO_STATUS_CAUSES
 
 logger = logging.getLogger(__name__)
@@ -81,8 +82,12 @@ class _Port:
     def read_model(self, servo_id: int) -> int:
         import scservo_sdk as scs
 
-        model, comm, _ = scs.PacketHandler(0).read2ByteTxRx(self.handler, servo_id, ct.FIELDS["Model_Number"].address)
-        return model if comm == scs.COMM_SUCCESS else -1
+        for _ in range(3):  # a reply lost once is not another model
+            model, comm, _ = scs.PacketHandler(0).read2ByteTxRx(self.handler, servo_id,
+                                                                 ct.FIELDS["Model_Number"].address)
+            if comm == scs.COMM_SUCCESS:
+                return model
+        return -1
 
     def close(self) -> None:
         self.handler.closePort()
@@ -113,10 +118,20 @@ def motor_id(motor: str) -> int:
 def setup_servo(port: str, motor: str) -> SetupResult:
     """Give the one servo on `port` the ID of `motor` and LeRobot's 1 Mbaud; refuses unless exactly one STS3215
     answers."""
+
+    target = motor_id(motor)
+    lock = PortLock(port)
+    lock.acquire()
+    try:
+        return _setup_servo(port, motor, target)
+    finally:
+        lock.release()
+
+
+def _setup_servo(port: str, motor: str, target: int) -> SetupResult:
     from lerobot.motors import Motor, MotorNormMode
     from lerobot.motors.feetech import FeetechMotorsBus
 
-    target = motor_id(motor)
     found, corrupt = scan(port)
     if corrupt:
         rates = ", ".join(f"{b} baud" for b in corrupt)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from smolmem.errors import SmolMemError
 from smolmem.training.policy_args import check_policy_args
-from smolmem.training.progress import read_progress
+from smolmem.training.progress import LINES_ENV, read_progress
 
 logger = logging.getLogger(__name__)
 
@@ -83,7 +83,7 @@ def run_lerobot_train(args: list[str], output_dir: Path, log: Path | None = None
         with log.open("a") as fh:
             fh.write("$ lerobot-train " + " ".join(cmd_args) + "\n")
             fh.flush()
-            proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=child_env)
+            proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env={**child_env, LINES_ENV: "1"})
             seen = 0
             try:
                 while proc.poll() is None:

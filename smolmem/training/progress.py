@@ -1,16 +1,19 @@
 """How a training child reports its progress to the process that started it: one JSON object per line of its
 log, after `PREFIX` — the step and loss of each of lerobot-train's metric logs, and how far the frame
 encoding before the first step is. The parent reads these lines back; LeRobot's own human-readable lines are
-left as they are, for people."""
+left as they are, for people. Only a parent that reads them asks for them (`LINES_ENV`): a child whose output
+goes to a person's console writes none."""
 
 from __future__ import annotations
 
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 
 PREFIX = "smolmem-progress "
+LINES_ENV = "SMOLMEM_PROGRESS_LINES"  # "1": the parent reads this process's log back
 
 
 def progress_line(**fields: float | int) -> str:
@@ -18,7 +21,9 @@ def progress_line(**fields: float | int) -> str:
 
 
 def report(**fields: float | int) -> None:
-    """Write one progress line to this process's stdout (the child's log)."""
+    """Write one progress line to this process's stdout (the child's log), when the parent reads it."""
+    if os.environ.get(LINES_ENV) != "1":
+        return
     sys.stdout.write(progress_line(**fields) + "\n")
     sys.stdout.flush()
 

@@ -57,8 +57,19 @@ def test_no_servo_and_another_model_are_clear_errors():
     other.add_fault(Fault("wrong_model", 1284))
     with ServoBus({1: other}) as bus, pytest.raises(SmolMemError, match="model number 1284, not an STS3215"):
         setup_servo(bus.port, "gripper")
-    with pytest.raises(SmolMemError, match="cannot open /dev/does-not-exist"):
+    with pytest.raises(SmolMemError, match="no serial port /dev/does-not-exist.*smolmem hw find"):
         setup_servo("/dev/does-not-exist", "gripper")
+    from smolmem.servo.port_lock import PortLock
+
+    with ServoBus({1: factory_servo()}) as bus:  # a driver still running on the port: nothing is sent under it
+        running = PortLock(bus.port)
+        running.acquire()
+        try:
+            with pytest.raises(SmolMemError, match="in use by another program"):
+                setup_servo(bus.port, "gripper")
+        finally:
+            running.release()
+        assert bus.servo(1).get("ID") == 1
 
 
 def test_renaming_a_servo_onto_an_id_in_use_shows_as_a_clash_on_the_emulated_bus():

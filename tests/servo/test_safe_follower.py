@@ -37,6 +37,7 @@ def arm(tmp_path):
     for r in robots:
         if r.bus.is_connected:
             r.bus.disconnect(disable_torque=False)
+        r.port_lock.release()
     for b in buses:
         b.close()
 
@@ -171,3 +172,61 @@ def test_a_servo_that_goes_silent_mid_run_is_named_and_the_others_let_go(arm):
     bus.servo(2).add_fault(Fault("silent"))  # the arm is still connected: the next command is diagnosed too
     with pytest.raises(SmolMemError, match=r"mid-run, servo 'shoulder_lift' \(ID 2\)"):
         robot.send_action({"elbow_flex.pos": 0.0})
+
+
+def test_a_port_that_does_not_exist_or_that_another_driver_holds_is_a_clear_error(arm, tmp_path):
+    from smolmem.lerobot_plugins.safe_follower import SmolMemSOFollower, SmolMemSOFollowerConfig
+
+    missing = SmolMemSOFollower(SmolMemSOFollowerConfig(port=str(tmp_path / "ttyACM9"), id="arm",
+                                                        calibration_dir=tmp_path))
+    with pytest.raises(SmolMemError, match=r"no serial port .*ttyACM9.*smolmem hw find"):
+        missing.connect()
+
+    bus, first = arm()
+    first.connect()
+    second = SmolMemSOFollower(SmolMemSOFollowerConfig(port=bus.port, id="arm", calibration_dir=tmp_path))
+    with pytest.raises(SmolMemError, match=r"in use by another program"):
+        second.connect()
+    assert not second.bus.is_connected
+    assert set(first.get_observation()) >= {f"{m}.pos" for m in ACTION}  # the first driver is undisturbed
+    first.disconnect()
+    second.connect()  # the lock went with the first driver
+    second.disconnect()
+
+
+def test_a_missing_or_foreign_calibration_is_an_error_without_a_terminal_and_a_warning_in_one(arm, tmp_path,
+                                                                                            monkeypatch, caplog):
+    import io
+
+    from smolmem.lerobot_plugins.safe_follower import SmolMemSOFollower, SmolMemSOFollowerConfig
+
+    monkeypatch.setattr("sys.stdin", io.StringIO(""))  # a service, a pipe: no one answers LeRobot's prompts
+    bus, robot = arm()
+    uncalibrated = SmolMemSOFollower(SmolMemSOFollowerConfig(port=bus.port, id="new_arm", calibration_dir=tmp_path))
+    with pytest.raises(SmolMemError, match=r"no calibration: .*new_arm.json does not exist.*lerobot-calibrate "
+                                           r"--robot.type=so101_follower --robot.port=/dev/pts/\d+ --robot.id=new_arm"):
+        uncalibrated.connect()
+    assert not (tmp_path / "new_arm.json").exists() and not uncalibrated.port_lock.held
+
+    cal = json.loads((tmp_path / "arm.json").read_text())
+    cal["shoulder_pan"]["homing_offset"] += 300
+    cal["elbow_flex"]["range_min"] -= 40
+    (tmp_path / "other_arm.json").write_text(json.dumps(cal))
+    foreign = SmolMemSOFollower(SmolMemSOFollowerConfig(port=bus.port, id="other_arm", calibration_dir=tmp_path))
+    with pytest.raises(SmolMemError, match=r"does not match the servos.*shoulder_pan homing offset .* in the file.*"
+                                           r"elbow_flex range min .*another arm"):
+        foreign.connect()
+    offset = bus.servo(1).get("Homing_Offset")
+    assert offset != cal["shoulder_pan"]["homing_offset"]  # nothing was written to the servos
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    monkeypatch.setattr("sys.stdin", Terminal(""))
+    monkeypatch.setattr("builtins.input", lambda prompt="": "")  # ENTER: use the file, as LeRobot offers
+    with caplog.at_level(logging.WARNING):
+        foreign.connect()
+    assert "shoulder_pan homing offset" in caplog.text
+    assert foreign.bus.read_calibration()["shoulder_pan"].homing_offset == cal["shoulder_pan"]["homing_offset"]
+    foreign.disconnect()

@@ -86,6 +86,7 @@ def test_a_stopped_recording_keeps_finished_episodes_even_when_started_in_the_ba
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err.decode()[-2000:]
     assert "--resume" in err.decode()
+    assert "[mp4 @" not in err.decode()  # FFmpeg's statistics stay off the console after the first video
     ds = LeRobotDataset("local/c", root=root)
     n = ds.meta.total_episodes
     assert 1 <= n < 30

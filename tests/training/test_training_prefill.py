@@ -201,15 +201,19 @@ def test_freed_memory_is_kept_where_glibc_allows_it():
     assert keep_freed_memory() is keep_freed_memory()  # once, then a no-op
 
 
-def test_the_training_child_reports_steps_and_losses_as_structured_lines(tmp_path, capsys):
-    """lerobot-train's metric records become progress lines; the parent reads them, not LeRobot's text."""
+def test_the_training_child_reports_steps_and_losses_as_structured_lines(tmp_path, capsys, monkeypatch):
+    """lerobot-train's metric records become progress lines when the parent reads them back, not LeRobot's text;
+    none on a person's console."""
     import logging
 
     from lerobot.utils.logging_utils import AverageMeter, MetricsTracker
 
     from smolmem.training.lerobot_runs import read_loss_curve
-    from smolmem.training.progress import PREFIX, MetricsProgress, report
+    from smolmem.training.progress import LINES_ENV, PREFIX, MetricsProgress, report
 
+    report(prefill_done=1, prefill_total=9)  # to a person's console: nothing
+    assert capsys.readouterr().out == ""
+    monkeypatch.setenv(LINES_ENV, "1")  # a parent that reads the log back
     tracker = MetricsTracker(8, 1000, 10, {"loss": AverageMeter("loss", ":.3f")}, initial_step=1249)
     tracker.loss = 0.25
     tracker.step()
