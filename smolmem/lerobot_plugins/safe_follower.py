@@ -4,7 +4,8 @@ classroom needs, with the same features, units and calibration files (`robot_typ
 Added to LeRobot's class: every command is held inside the calibrated envelope, within a step of the
 present position and a velocity limit (`smolmem.servo.safety`); a torque limit on every joint, not only the
 gripper; stall protection (over-current while missing the goal: torque off on every joint, latched, an
-error naming the joint); voltage and temperature read once a second with warnings and a stop; torque off on
+error naming the joint); voltage, temperature, load and current read once a second with warnings and a stop
+(and shown in Rerun when a viewer is open); torque off on
 any exception or Ctrl-C in a command; on disconnect, back to the pose the arm had at connect, then torque
 off; and a servo that does not answer is named with its ID, port and likely causes. A port that does not
 exist or that another driver holds (`smolmem.servo.port_lock`), and a calibration file that is missing or was
@@ -24,12 +25,20 @@ from lerobot.utils.decorators import check_if_not_connected
 
 from smolmem.errors import SmolMemError
 from smolmem.schema import POSITION_SUFFIX, motor_feature, motor_of
-from smolmem.servo.control_table import FIELDS, RESOLUTION
+from smolmem.servo.control_table import CURRENT_MA_PER_UNIT, FIELDS, RESOLUTION
 from smolmem.servo.port_lock import PortLock
 from smolmem.servo.protocol import error_text
 from smolmem.servo.safety import CommandLimiter, HealthThresholds, SafetyLimits, StallDetector, no_status_message
 
 logger = logging.getLogger(__name__)
+
+
+def load_percent(raw: int) -> float:
+    """Present_Load as a signed percentage of the servo's maximum torque: sign-magnitude, bit 10 the sign,
+    0.1 % a unit (a value LeRobot already decoded keeps its sign)."""
+    if raw < 0:
+        return raw / 10
+    return (-1 if raw & 0x400 else 1) * (raw & 0x3FF) / 10
 
 
 @RobotConfig.register_subclass("smolmem_so101_follower")
@@ -66,6 +75,7 @@ class SmolMemSOFollower(SOFollower):
         self._goal: dict[str, float] = {}
         self._last_health = 0.0
         self._warned: set[tuple[str, str]] = set()
+        self._current_ma: dict[str, float] = {}
         self.alignment = None
         self.port_lock = PortLock(config.port)
         self._connecting = False
@@ -215,6 +225,7 @@ class SmolMemSOFollower(SOFollower):
         self._last_health = now
         volts = self.bus.sync_read("Present_Voltage", normalize=False)
         temps = self.bus.sync_read("Present_Temperature", normalize=False)
+        loads = self.bus.sync_read("Present_Load", normalize=False)
         for motor in self.bus.motors:
             v, t = volts[motor] / 10.0, float(temps[motor])
             verdict, why = self.health_thresholds.judge(v, t)
@@ -222,13 +233,25 @@ class SmolMemSOFollower(SOFollower):
                 v = self.bus.read("Present_Voltage", motor, normalize=False) / 10.0
                 t = float(self.bus.read("Present_Temperature", motor, normalize=False))
                 verdict, why = self.health_thresholds.judge(v, t)
-            self.health[motor] = {"voltage": v, "temperature": t}
+            self.health[motor] = {"voltage": v, "temperature": t, "load_pc": load_percent(loads[motor]),
+                                  "current_ma": self._current_ma.get(motor, 0.0)}
             if verdict == "stop":
                 self.torque_off()
                 raise SmolMemError(f"'{motor}' (ID {self.bus.motors[motor].id}): {why}; torque is off on every joint")
             if verdict == "warn" and (motor, why.split()[0]) not in self._warned:
                 self._warned.add((motor, why.split()[0]))
                 logger.warning("'%s': %s", motor, why)
+        self._show_health()
+
+    def _show_health(self) -> None:
+        """The health readings in the Rerun viewer, where one is open (`--display_data=true` of
+        lerobot-teleoperate and lerobot-record), under `health/<motor>/<reading>`."""
+        rr = sys.modules.get("rerun")
+        if rr is None or rr.get_data_recording() is None:
+            return
+        for motor, readings in self.health.items():
+            for name, value in readings.items():
+                rr.log(f"health/{motor}/{name}", rr.Scalars(float(value)))
 
     @check_if_not_connected
     def get_observation(self) -> dict:
@@ -257,6 +280,7 @@ class SmolMemSOFollower(SOFollower):
             goal = {motor_of(k): float(v) for k, v in action.items() if k.endswith(POSITION_SUFFIX)}
             present = self.bus.sync_read("Present_Position", num_retry=self.config.num_read_retries)
             current = self.bus.sync_read("Present_Current", normalize=False)
+            self._current_ma = {m: c * CURRENT_MA_PER_UNIT for m, c in current.items()}
             error = {m: self._goal.get(m, present[m]) - present[m] for m in present}
             stalled = self.stall.update(current, error, now, present)
             if stalled:

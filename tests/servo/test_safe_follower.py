@@ -230,3 +230,26 @@ def test_a_missing_or_foreign_calibration_is_an_error_without_a_terminal_and_a_w
     assert "shoulder_pan homing offset" in caplog.text
     assert foreign.bus.read_calibration()["shoulder_pan"].homing_offset == cal["shoulder_pan"]["homing_offset"]
     foreign.disconnect()
+
+
+def test_health_is_read_with_load_and_current_and_plotted_in_an_open_rerun_viewer(arm, tmp_path):
+    import rerun as rr
+    import rerun.experimental
+
+    from smolmem.lerobot_plugins.safe_follower import load_percent
+
+    assert load_percent(0x400 | 250) == -25.0 and load_percent(250) == 25.0 and load_percent(-30) == -3.0
+    bus, robot = arm(health_every_s=0.0)
+    recording = rr.RecordingStream("smolmem-health-test")
+    recording.save(str(tmp_path / "health.rrd"))
+    with recording:  # the open viewer of lerobot-teleoperate --display_data=true
+        robot.connect()
+        start = robot.get_observation()
+        for _ in range(3):
+            robot.send_action({"elbow_flex.pos": start["elbow_flex.pos"] + 5.0})
+            time.sleep(0.03)
+    recording.disconnect()
+    assert set(robot.health["elbow_flex"]) == {"voltage", "temperature", "load_pc", "current_ma"}
+    assert robot.health["elbow_flex"]["current_ma"] > 0  # the emulated joint draws current while it moves
+    logged = {str(p) for p in rerun.experimental.RrdReader(str(tmp_path / "health.rrd")).store().schema().entity_paths()}
+    assert {"/health/elbow_flex/temperature", "/health/gripper/current_ma"} <= logged, logged
