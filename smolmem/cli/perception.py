@@ -15,6 +15,7 @@ DATASET_RELOCATE = 0.5
 DATASET_LOCATE_PX = 24
 DATASET_FIND_OBJECT = True
 DATASET_ARM_REFERENCE = True
+DATASET_TEST_SHIFT_PX = 1
 RENDER_HEATMAP_WEIGHT = 0.1
 
 
@@ -74,6 +75,9 @@ def add_parser(sub) -> None:
                     help="with --calibrated: find the arm's tool in the top image and correct the camera's "
                          "calibration by how far off it appears, at each episode's first frame (default "
                          f"{'on' if DATASET_ARM_REFERENCE else 'off'})")
+    tr.add_argument("--test-shift-px", type=int, default=None,
+                    help="with --calibrated: at run time the top image is also read moved by this many pixels each "
+                         f"way and the nine readings averaged (default {DATASET_TEST_SHIFT_PX}; 0: read once)")
     tr.add_argument("--heatmap-weight", type=float, default=None,
                     help=f"weight of the keypoint targets' loss (default {RENDER_HEATMAP_WEIGHT} on renders, "
                          f"{DATASET_HEATMAP_WEIGHT} with --calibrated)")
@@ -86,6 +90,8 @@ def add_parser(sub) -> None:
     at.add_argument("--policy", type=Path, required=True, help="the policy's pretrained_model folder")
     at.add_argument("--perception", type=Path, required=True, help="a perception's model folder")
     at.add_argument("--output", type=Path, required=True, help="the new checkpoint folder (must not exist)")
+    at.add_argument("--test-shift-px", type=int, default=None,
+                    help="override the perception's test-time shifts (pixels each way; 0: read once)")
     at.set_defaults(func=cmd_attach)
 
 
@@ -110,7 +116,9 @@ def cmd_label(args) -> int:
 def cmd_attach(args) -> int:
     from smolmem.perception.attach import attach_to_checkpoint
 
-    out = attach_to_checkpoint(args.policy, args.perception, args.output)
+    if args.test_shift_px is not None and not 0 <= args.test_shift_px <= 4:
+        raise SmolMemError(f"--test-shift-px must be 0 (off) to 4 pixels (got {args.test_shift_px})")
+    out = attach_to_checkpoint(args.policy, args.perception, args.output, test_shift_px=args.test_shift_px)
     print(f"checkpoint with its own perception: {out}")
     print(f"  lerobot-eval --policy.path={out} --env.type=smolmem --env.task=SO101PickPlace-v0")
     return 0
@@ -133,6 +141,8 @@ def cmd_train(args) -> int:
         raise SmolMemError(f"--relocate is a share of the images, 0 to 1 (got {args.relocate})")
     if args.locate_px is not None and args.locate_px != 0 and not 8 <= args.locate_px <= args.image_size // 2:
         raise SmolMemError(f"--locate-px must be 0 (off) or 8 to {args.image_size // 2} pixels (got {args.locate_px})")
+    if args.test_shift_px is not None and not 0 <= args.test_shift_px <= 4:
+        raise SmolMemError(f"--test-shift-px must be 0 (off) to 4 pixels (got {args.test_shift_px})")
     spec = PerceptionTrainSpec(output_dir=args.output, task=args.task, robot=args.robot.lower(), seed=args.seed,
                                layouts=args.layouts, val_layouts=args.val_layouts, steps=args.steps,
                                batch_size=args.batch_size, lr=args.lr, cameras=args.cameras.split(","),
@@ -149,6 +159,8 @@ def cmd_train(args) -> int:
                                               else args.arm_reference) and calibrated,
                                locate_px=(DATASET_LOCATE_PX if args.locate_px is None else args.locate_px)
                                if calibrated else 0,
+                               test_shift_px=(DATASET_TEST_SHIFT_PX if args.test_shift_px is None
+                                              else args.test_shift_px) if calibrated else 0,
                                heatmap_weight=args.heatmap_weight if args.heatmap_weight is not None else
                                DATASET_HEATMAP_WEIGHT if calibrated else RENDER_HEATMAP_WEIGHT)
     report = train_layout_perception(spec)

@@ -26,14 +26,17 @@ def normaliser_statistics(checkpoint: Path) -> tuple[list[float], list[float]]:
                        "policy trained with --policy.use_environment_state=true (its pretrained_model folder)")
 
 
-def attach_to_checkpoint(policy_dir: Path, perception_dir: Path, output: Path) -> Path:
-    """Copy a SmolMem checkpoint to `output` with `perception_dir`'s perception inside; nothing is left half-written."""
+def attach_to_checkpoint(policy_dir: Path, perception_dir: Path, output: Path, test_shift_px: int | None = None) -> Path:
+    """Copy a SmolMem checkpoint to `output` with `perception_dir`'s perception inside (its test-time shifts set
+    to `test_shift_px` when given); nothing is left half-written."""
     from smolmem.policy.modeling_smolmem import SmolMemPolicy
 
     policy_dir, output = Path(policy_dir), Path(output)
     if output.exists():
         raise SmolMemError(f"{output} exists: choose a new --output (nothing was written)")
     perception = LayoutPerception.load(perception_dir)
+    if test_shift_px is not None:
+        perception.config.test_shift_px = test_shift_px
     mean, std = normaliser_statistics(policy_dir)
     policy = SmolMemPolicy.from_pretrained(policy_dir)
     policy.attach_layout_perception(perception, mean, std)

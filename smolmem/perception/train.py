@@ -97,6 +97,9 @@ class PerceptionTrainSpec:
     # calibrated pose, or the twin's randomised one); False: off
     arm_reference: bool = False
     relocate_patch_px: int = 13  # side of the patches `relocate` swaps
+    # With the geometric read-out: the whole-pixel shifts each way its image is also read with at run time, the
+    # readings averaged (LayoutPerceptionConfig.test_shift_px); 0: read once
+    test_shift_px: int = 0
 
     @property
     def from_recording(self) -> bool:
@@ -177,6 +180,7 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
         config.calibrated = camera_model(spec.robot, spec.geometric_camera)
         config.plane_z = [float(np.median(train.states[:, OBJECT_Z])), 0.0]  # the grasp point's height; the table
         config.locate_px = spec.locate_px
+        config.test_shift_px = spec.test_shift_px
         config.object_ahead = train_ahead if spec.find_object else 0.0
         if spec.arm_reference:
             first = train.image_points[spec.geometric_camera][first_frames, 2]

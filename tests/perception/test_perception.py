@@ -179,7 +179,8 @@ def test_cli_reports_bad_arguments_in_one_line(tmp_path):
     proc = subprocess.run([str(BIN / "smolmem"), "perception", "train", "--task", "Stack", "--output", str(tmp_path)],
                           capture_output=True, text=True)
     assert proc.returncode == 2 and "unknown task 'Stack'" in proc.stderr and "Traceback" not in proc.stderr
-    for flag, value, message in (("--relocate", "1.5", "share of the images"), ("--locate-px", "4", "8 to 64")):
+    for flag, value, message in (("--relocate", "1.5", "share of the images"), ("--locate-px", "4", "8 to 64"),
+                                 ("--test-shift-px", "9", "0 (off) to 4 pixels")):
         proc = subprocess.run([str(BIN / "smolmem"), "perception", "train", "--dataset-root", str(tmp_path),
                                "--calibrated", flag, value, "--output", str(tmp_path / "out")],
                               capture_output=True, text=True)

@@ -276,6 +276,10 @@ def test_record_label_train_attach_then_lerobot_eval_runs_the_one_checkpoint_on_
     with pytest.raises(AssertionError, match="exists"):
         run(bin_dir / "smolmem", "perception", "attach", "--policy", policy, "--perception", tmp_path /
             "perception" / "model", "--output", tmp_path / "seeing")
+    # the chosen default reads the top image nine times, shifted; the checkpoint carries the setting
+    assert json.loads((tmp_path / "perception" / "model" / "config.json").read_text())["test_shift_px"] == 1
+    settings = json.loads((tmp_path / "seeing" / "config.json").read_text())["layout_perception"]
+    assert json.loads(settings)["test_shift_px"] == 1
     run(bin_dir / "lerobot-eval", f"--policy.path={tmp_path / 'seeing'}", "--env.type=smolmem",
         "--env.task=SO101PickPlace-v0", "--env.image_size=64", "--eval.n_episodes=1", "--eval.batch_size=1",
         "--policy.device=cpu", f"--output_dir={tmp_path / 'eval'}")
