@@ -297,20 +297,27 @@ def test_record_label_train_attach_then_lerobot_eval_runs_the_one_checkpoint_on_
     assert info["spec"]["environment_state"] is None and len(info["per_episode"]) == 1
 
 
+def _tool_corrected_perception(size: int):
+    """An untrained 64-px perception of the twin's calibrated top camera that corrects it by the arm's tool."""
+    from smolmem.perception.model import PAD, UNK, LayoutPerception, LayoutPerceptionConfig
+    from smolmem.perception.train import camera_model
+
+    config = LayoutPerceptionConfig(cameras=["top"], image_size=size, channels=8, keypoints=3, vocab=[PAD, UNK],
+                                    yaw_crops={}, calibrated=camera_model("so101", "top"), plane_z=[0.014, 0.0],
+                                    reference_uv=[0.0, -0.5], max_reference_px=8.0)
+    return LayoutPerception(config), config
+
+
 def test_the_arm_in_the_image_corrects_a_camera_knocked_off_its_calibration():
     """Keypoint 2 finds the arm's tool; where the calibration puts it at the start pose is known, so a camera
     that has moved shows as the tool's offset, and the object's and goal's points move back by it (too far an
     offset means the arm is not in its start pose: nothing moves)."""
     import torch
 
-    from smolmem.perception.model import PAD, UNK, LayoutPerception, LayoutPerceptionConfig, grid_coordinates
-    from smolmem.perception.train import camera_model
+    from smolmem.perception.model import LayoutPerception, LayoutPerceptionConfig, grid_coordinates
 
     size = 64
-    config = LayoutPerceptionConfig(cameras=["top"], image_size=size, channels=8, keypoints=3, vocab=[PAD, UNK],
-                                    yaw_crops={}, calibrated=camera_model("so101", "top"), plane_z=[0.014, 0.0],
-                                    reference_uv=[0.0, -0.5], max_reference_px=8.0)
-    model = LayoutPerception(config)
+    model, config = _tool_corrected_perception(size)
     cells = grid_coordinates(16)
 
     def maps_with_tool_at(col: int, row: int) -> torch.Tensor:
@@ -338,8 +345,7 @@ def test_reading_a_shifted_image_puts_the_object_where_the_unshifted_one_does():
     estimates the same place (the camera's offset the arm shows is not taken for a camera that moved)."""
     import torch
 
-    from smolmem.perception.model import PAD, UNK, LayoutPerception, LayoutPerceptionConfig, grid_coordinates, shift_image
-    from smolmem.perception.train import camera_model
+    from smolmem.perception.model import grid_coordinates, shift_image
 
     image = torch.zeros(1, 3, 8, 8)
     image[0, :, 2, 3] = 1.0
@@ -347,10 +353,7 @@ def test_reading_a_shifted_image_puts_the_object_where_the_unshifted_one_does():
     assert moved[0, 0, 1, 5] == 1.0 and moved.sum() == 3.0 and torch.equal(shift_image(image, 0, 0), image)
 
     size = 64
-    config = LayoutPerceptionConfig(cameras=["top"], image_size=size, channels=8, keypoints=3, vocab=[PAD, UNK],
-                                    yaw_crops={}, calibrated=camera_model("so101", "top"), plane_z=[0.014, 0.0],
-                                    reference_uv=[0.0, -0.5], max_reference_px=8.0)
-    model = LayoutPerception(config)
+    model, config = _tool_corrected_perception(size)
     cells = grid_coordinates(16)
     col, row = int(cells.abs().argmin()), int((cells + 0.5).abs().argmin())
 
