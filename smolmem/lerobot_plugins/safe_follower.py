@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 from lerobot.robots.config import RobotConfig
 from lerobot.robots.so_follower import SOFollower, SOFollowerRobotConfig
-from lerobot.utils.decorators import check_if_not_connected
+from lerobot.utils.decorators import check_if_already_connected, check_if_not_connected
 
 from smolmem.errors import SmolMemError
 from smolmem.schema import POSITION_SUFFIX, motor_feature, motor_of
@@ -80,6 +80,7 @@ class SmolMemSOFollower(SOFollower):
         self.port_lock = PortLock(config.port)
         self._connecting = False
 
+    @check_if_already_connected  # before the lock: a second connect must not tear down the first
     def connect(self, calibrate: bool = True) -> None:
         if self.config.twin_alignment:
             from smolmem.servo.alignment import TwinAlignment, alignment_path

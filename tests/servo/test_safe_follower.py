@@ -189,6 +189,11 @@ def test_a_port_that_does_not_exist_or_that_another_driver_holds_is_a_clear_erro
         second.connect()
     assert not second.bus.is_connected
     assert set(first.get_observation()) >= {f"{m}.pos" for m in ACTION}  # the first driver is undisturbed
+    from lerobot.utils.errors import DeviceAlreadyConnectedError
+
+    with pytest.raises(DeviceAlreadyConnectedError):
+        first.connect()  # LeRobot's error; the connection and its lock stay
+    assert first.port_lock.held and set(first.get_observation()) >= {f"{m}.pos" for m in ACTION}
     first.disconnect()
     second.connect()  # the lock went with the first driver
     second.disconnect()
