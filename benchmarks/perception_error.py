@@ -47,7 +47,7 @@ def main() -> None:
     from smolmem.numerics.cpu import machine_record
     from smolmem.perception.data import render_layouts
     from smolmem.perception.model import LayoutPerception, decode_targets
-    from smolmem.perception.train import _tensors
+    from smolmem.perception.train import predict_targets
     from smolmem.schema import OBJECT_XY, OBJECT_YAW
 
     torch.set_num_threads(os.cpu_count() or 1)
@@ -59,23 +59,14 @@ def main() -> None:
     yaw = truth[:, OBJECT_YAW]
     truth[:, OBJECT_XY] -= first.object_ahead * np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
 
-    def normalised(model: LayoutPerception, shift: int) -> np.ndarray:
-        model.config.test_shift_px = shift
-        out = []
-        with torch.no_grad():
-            for start in range(0, len(frames), 64):
-                index = np.arange(start, min(start + 64, len(frames)))
-                ids, lengths = model.batch_tokens([frames.instructions[i] for i in index])
-                out.append((model.averaged(_tensors(frames, index, model.config.cameras), ids, lengths)
-                            * model.std + model.mean).numpy())
-        return np.concatenate(out)
-
     def state(model: LayoutPerception, targets: np.ndarray) -> np.ndarray:
         return model.config.fix_constants(decode_targets(targets))
 
     rows = []
     for shift in [int(s) for s in args.shifts.split(",")]:
-        outs = [normalised(m, shift) for m in models]
+        for m in models:
+            m.config.test_shift_px = shift
+        outs = [predict_targets(m, frames) for m in models]
         for folder, model, out in zip(args.perceptions, models, outs, strict=True):
             rows.append({"perception": str(folder), "test_shift_px": shift, **errors(state(model, out), truth)})
         if len(models) > 1:

@@ -113,11 +113,15 @@ def cmd_label(args) -> int:
     return 0
 
 
+def _check_test_shift(px: int | None) -> None:
+    if px is not None and not 0 <= px <= 4:
+        raise SmolMemError(f"--test-shift-px must be 0 (off) to 4 pixels (got {px})")
+
+
 def cmd_attach(args) -> int:
     from smolmem.perception.attach import attach_to_checkpoint
 
-    if args.test_shift_px is not None and not 0 <= args.test_shift_px <= 4:
-        raise SmolMemError(f"--test-shift-px must be 0 (off) to 4 pixels (got {args.test_shift_px})")
+    _check_test_shift(args.test_shift_px)
     out = attach_to_checkpoint(args.policy, args.perception, args.output, test_shift_px=args.test_shift_px)
     print(f"checkpoint with its own perception: {out}")
     print(f"  lerobot-eval --policy.path={out} --env.type=smolmem --env.task=SO101PickPlace-v0")
@@ -141,8 +145,7 @@ def cmd_train(args) -> int:
         raise SmolMemError(f"--relocate is a share of the images, 0 to 1 (got {args.relocate})")
     if args.locate_px is not None and args.locate_px != 0 and not 8 <= args.locate_px <= args.image_size // 2:
         raise SmolMemError(f"--locate-px must be 0 (off) or 8 to {args.image_size // 2} pixels (got {args.locate_px})")
-    if args.test_shift_px is not None and not 0 <= args.test_shift_px <= 4:
-        raise SmolMemError(f"--test-shift-px must be 0 (off) to 4 pixels (got {args.test_shift_px})")
+    _check_test_shift(args.test_shift_px)
     spec = PerceptionTrainSpec(output_dir=args.output, task=args.task, robot=args.robot.lower(), seed=args.seed,
                                layouts=args.layouts, val_layouts=args.val_layouts, steps=args.steps,
                                batch_size=args.batch_size, lr=args.lr, cameras=args.cameras.split(","),

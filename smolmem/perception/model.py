@@ -314,14 +314,14 @@ class LayoutPerception(nn.Module):
         px = self.config.test_shift_px
         if not px or not self.config.calibrated:
             return self(images, token_ids, lengths)
-        cam, size = self.config.calibrated["camera"], self.config.image_size
-        outs = []
-        for dy in (-px, 0, px):
-            for dx in (-px, 0, px):
-                moved = {**images, cam: shift_image(images[cam], dx, dy)}
-                shift = torch.tensor([dx, dy], dtype=images[cam].dtype).mul(2 / size).expand(len(token_ids), 2)
-                outs.append(self(moved, token_ids, lengths, shift=shift))
-        return torch.stack(outs).mean(0)
+        cam, size, b = self.config.calibrated["camera"], self.config.image_size, len(token_ids)
+        shifts = [(dx, dy) for dy in (-px, 0, px) for dx in (-px, 0, px)]
+        # one batch of the nine readings (the stems' GroupNorm is per sample), shift-major
+        batch = {c: x.repeat(len(shifts), *[1] * (x.dim() - 1)) for c, x in images.items() if c != cam}
+        batch[cam] = torch.cat([shift_image(images[cam], dx, dy) for dx, dy in shifts])
+        moved = torch.tensor(shifts, dtype=images[cam].dtype).mul(2 / size).repeat_interleave(b, dim=0)
+        out = self(batch, token_ids.repeat(len(shifts), 1), lengths.repeat(len(shifts)), shift=moved)
+        return out.view(len(shifts), b, -1).mean(0)
 
     def camera_offset(self, maps: Tensor, references: Tensor | None = None, tool: Tensor | None = None) -> Tensor:
         """(B, 2) how far from where the calibration puts it the arm's tool appears (`tool`, where the locator found

@@ -130,16 +130,22 @@ def _tensors(frames: LayoutFrames, index: np.ndarray, cameras: list[str]) -> dic
 
 
 @torch.no_grad()
-def predict_frames(model: LayoutPerception, frames: LayoutFrames, batch: int = 128) -> np.ndarray:
-    """Predicted environment_state rows (N, 6) for a set of frames."""
+def predict_targets(model: LayoutPerception, frames: LayoutFrames, batch: int = 128) -> np.ndarray:
+    """Predicted regression targets (N, 7), in their own units, for a set of frames (several perceptions'
+    predictions average here; the yaw only as its sine and cosine)."""
     model.eval()
     out = []
     for start in range(0, len(frames), batch):
         index = np.arange(start, min(start + batch, len(frames)))
         ids, lengths = model.batch_tokens([frames.instructions[i] for i in index])
         pred = model.averaged(_tensors(frames, index, model.config.cameras), ids, lengths) * model.std + model.mean
-        out.append(model.config.fix_constants(decode_targets(pred.numpy())))
+        out.append(pred.numpy())
     return np.concatenate(out)
+
+
+def predict_frames(model: LayoutPerception, frames: LayoutFrames, batch: int = 128) -> np.ndarray:
+    """Predicted environment_state rows (N, 6) for a set of frames."""
+    return model.config.fix_constants(decode_targets(predict_targets(model, frames, batch)))
 
 
 def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
