@@ -18,6 +18,7 @@ ROBOT=${1:-so101}
 EPISODES=${EPISODES:-200}
 STEPS=${STEPS:-1600}
 PERCEPTION_STEPS=${PERCEPTION_STEPS:-1000}
+IMAGE_SIZE=${IMAGE_SIZE:-128}  # the twin's cameras, square pixels (128 or 256); the policy resizes for its VLM
 EVAL_EPISODES=${EVAL_EPISODES:-100}
 SEED=${SEED:-100000}  # the validation block; report on the test block (SEED=200000) once settings are chosen
 OUT=${OUT:-outputs/recipes/${ROBOT}_pixels_from_recording}
@@ -25,11 +26,11 @@ BIN=${BIN:-.venv/bin}
 NAME=local/${ROBOT}_pick_place
 
 [ -f "$OUT/dataset/meta/info.json" ] || "$BIN/smolmem" sim record --robot "$ROBOT" --task PickPlace \
-    --episodes "$EPISODES" --repo-id "$NAME" --root "$OUT/dataset"
+    --episodes "$EPISODES" --image-size "$IMAGE_SIZE" --repo-id "$NAME" --root "$OUT/dataset"
 [ -f "$OUT/labelled/meta/info.json" ] || "$BIN/smolmem" perception label --repo-id "$NAME" --root "$OUT/dataset" \
     --robot "$ROBOT" --out-root "$OUT/labelled"
 [ -f "$OUT/perception/model/model.safetensors" ] || "$BIN/smolmem" perception train --robot "$ROBOT" \
-    --dataset-root "$OUT/labelled" --calibrated --steps "$PERCEPTION_STEPS" --output "$OUT/perception"
+    --dataset-root "$OUT/labelled" --calibrated --image-size "$IMAGE_SIZE" --steps "$PERCEPTION_STEPS" --output "$OUT/perception"
 "$BIN/smolmem" train --repo-id "${NAME}_kinematic" --root "$OUT/labelled" --output-dir "$OUT/train" \
     --preset nano-cpu --world-model-steps 0 --steps "$STEPS" -- --batch_size=32 --policy.use_memory=false \
     --policy.use_environment_state=true --policy.spatial_keypoints=8 --policy.n_action_steps=50 \

@@ -60,13 +60,15 @@ def add_parser(sub) -> None:
     tr.add_argument("--frames-per-episode", type=int, default=8,
                     help="with --dataset-root: frames read before each grasp (default 8, every 4th)")
     tr.add_argument("--shift-px", type=int, default=None,
-                    help=f"with --calibrated: shift augmentation of the top image, in pixels (default {DATASET_SHIFT_PX})")
+                    help=f"with --calibrated: shift augmentation of the top image, in pixels (default {DATASET_SHIFT_PX} "
+                         "at 128 px, scaled with --image-size)")
     tr.add_argument("--relocate", type=float, default=None,
                     help="with --calibrated: share of top images whose object is moved to another spot of the "
                          f"table, its label with it (default {DATASET_RELOCATE}; 0: off)")
     tr.add_argument("--locate-px", type=int, default=None,
                     help="with --calibrated: side in pixels of the full-resolution window the object is found again "
-                         f"in before its ray is cast (default {DATASET_LOCATE_PX}; 0: the coarse peak alone)")
+                         f"in before its ray is cast (default {DATASET_LOCATE_PX} at 128 px, scaled with "
+                         "--image-size; 0: the coarse peak alone)")
     tr.add_argument("--find-object", action=argparse.BooleanOptionalAction, default=None,
                     help="with --calibrated: the keypoints find the object itself, where it sat between the open "
                          "jaws, and the grasp point is placed from it (default "
@@ -129,6 +131,7 @@ def cmd_attach(args) -> int:
 
 
 def cmd_train(args) -> int:
+    from smolmem.perception.model import at_image_size
     from smolmem.perception.train import PerceptionTrainSpec, train_layout_perception
     from smolmem.sim.tasks import TASKS
 
@@ -152,7 +155,8 @@ def cmd_train(args) -> int:
                                image_size=args.image_size, eval_every=max(1, min(250, args.steps)),
                                dataset_root=args.dataset_root, dataset_repo_id=args.repo_id,
                                calibrated_cameras=args.calibrated, frames_per_episode=args.frames_per_episode,
-                               shift_px=(DATASET_SHIFT_PX if args.shift_px is None else args.shift_px)
+                               shift_px=(at_image_size(DATASET_SHIFT_PX, args.image_size) if args.shift_px is None
+                                         else args.shift_px)
                                if calibrated else 0,
                                relocate=(DATASET_RELOCATE if args.relocate is None else args.relocate)
                                if calibrated else 0.0,
@@ -160,7 +164,8 @@ def cmd_train(args) -> int:
                                and calibrated,
                                arm_reference=(DATASET_ARM_REFERENCE if args.arm_reference is None
                                               else args.arm_reference) and calibrated,
-                               locate_px=(DATASET_LOCATE_PX if args.locate_px is None else args.locate_px)
+                               locate_px=(at_image_size(DATASET_LOCATE_PX, args.image_size) if args.locate_px is None
+                                          else args.locate_px)
                                if calibrated else 0,
                                test_shift_px=(DATASET_TEST_SHIFT_PX if args.test_shift_px is None
                                               else args.test_shift_px) if calibrated else 0,

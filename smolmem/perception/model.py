@@ -22,8 +22,16 @@ logger = logging.getLogger(__name__)
 
 PAD, UNK = "<pad>", "<unk>"
 YAW_CROPS = {"top": 16}  # camera -> side in pixels of the window the cube's yaw is read from (see CropReader)
+# The pixel-sized defaults (YAW_CROPS, windows, shifts, patches) are for cameras of this size; other sizes scale
+# them (`at_image_size`), so that a window covers the same part of the table at any resolution
+REFERENCE_IMAGE_SIZE = 128
 # what the network regresses: the yaw as (sin 4·yaw, cos 4·yaw), because a cube looks the same every 90°
 TARGET_NAMES = ["object.x", "object.y", "object.z", "object.sin4yaw", "object.cos4yaw", "goal.x", "goal.y"]
+
+
+def at_image_size(px: float, image_size: int) -> int:
+    """A pixel-sized default for REFERENCE_IMAGE_SIZE cameras, in pixels of an `image_size` camera (at least 1)."""
+    return max(1, round(px * image_size / REFERENCE_IMAGE_SIZE))
 
 
 def words(instruction: str) -> list[str]:

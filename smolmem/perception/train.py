@@ -22,6 +22,7 @@ from smolmem.perception.model import (
     YAW_CROPS,
     LayoutPerception,
     LayoutPerceptionConfig,
+    at_image_size,
     decode_targets,
     encode_targets,
     grid_coordinates,
@@ -58,7 +59,7 @@ class PerceptionTrainSpec:
     heatmap_weight: float = 0.1  # keypoints 0 and 1 are also taught where the object and the goal appear
     heatmap_sigma: float = 0.1  # the target's width, in [-1, 1] image units (~1.5 feature cells)
     # camera -> window side in pixels the yaw is read from (LayoutPerceptionConfig.yaw_crops); None: YAW_CROPS for
-    # the cameras it trains on (the top one's 16 pixels), else the keypoints alone
+    # the cameras it trains on (the top one's 16 pixels at 128 px, scaled with the image), else the keypoints alone
     yaw_crops: dict[str, int] | None = None
     # Learn from a recorded dataset instead of twin renders: its episodes' first frames, labelled by the arm's
     # kinematics (where the gripper closed and opened); `val_fraction` of its episodes are held out
@@ -82,8 +83,9 @@ class PerceptionTrainSpec:
     shift_px: int = 0
     # With the geometric read-out: side in pixels of the full-resolution window the object is found again in
     # (LayoutPerceptionConfig.locate_px); 0: off. Its training windows sit up to `locate_jitter_px` off the object
+    # (None: 3 pixels of a 128-px camera, scaled with the image)
     locate_px: int = 0
-    locate_jitter_px: float = 3.0
+    locate_jitter_px: float | None = None
     # With the geometric read-out: this share of training images of that camera has the object's patch swapped
     # with a patch of the same image elsewhere on the table, its keypoint target, yaw window and (x, y) label
     # moved with it (a new layout out of a recorded one: the recording's ~200 layouts are what the detector
@@ -96,7 +98,7 @@ class PerceptionTrainSpec:
     # joints, and the object's and goal's points are moved by how far off it appears (a camera knocked out of its
     # calibrated pose, or the twin's randomised one); False: off
     arm_reference: bool = False
-    relocate_patch_px: int = 13  # side of the patches `relocate` swaps
+    relocate_patch_px: int | None = None  # side of the patches `relocate` swaps (None: 13 px at 128 px, scaled)
     # With the geometric read-out: the whole-pixel shifts each way its image is also read with at run time, the
     # readings averaged (LayoutPerceptionConfig.test_shift_px); 0: read once
     test_shift_px: int = 0
@@ -174,7 +176,7 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
     vocab = [PAD, UNK, *sorted({w for s in train.instructions for w in words(s)})]
     located = train.image_points is not None
     yaw_crops = spec.yaw_crops if spec.yaw_crops is not None else {
-        cam: px for cam, px in YAW_CROPS.items() if cam in spec.cameras and located}
+        cam: at_image_size(px, spec.image_size) for cam, px in YAW_CROPS.items() if cam in spec.cameras and located}
     config = LayoutPerceptionConfig(cameras=list(spec.cameras), image_size=spec.image_size, vocab=vocab,
                                     yaw_crops=yaw_crops,
                                     target_mean=targets.mean(0).tolist(),
@@ -186,6 +188,7 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
         config.calibrated = camera_model(spec.robot, spec.geometric_camera)
         config.plane_z = [float(np.median(train.states[:, OBJECT_Z])), 0.0]  # the grasp point's height; the table
         config.locate_px = spec.locate_px
+        config.max_reference_px = float(at_image_size(config.max_reference_px, spec.image_size))
         config.test_shift_px = spec.test_shift_px
         config.object_ahead = train_ahead if spec.find_object else 0.0
         if spec.arm_reference:
@@ -199,6 +202,9 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
     sched = torch.optim.lr_scheduler.OneCycleLR(optim, max_lr=spec.lr, total_steps=spec.steps, pct_start=0.05)
     curve: list[dict] = []
     t0 = time.perf_counter()
+    jitter = (spec.locate_jitter_px or at_image_size(3, spec.image_size)) if model.locator is not None \
+        else at_image_size(1, spec.image_size)
+    patch = spec.relocate_patch_px or at_image_size(13, spec.image_size)
     bar = tqdm(range(1, spec.steps + 1), desc="train layout perception", unit="step")
     for step in bar:
         model.train()
@@ -208,7 +214,6 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
         # 0 peaks, before it has learned to, they see no cube and the yaw never gets learned)
         # (the locator's window, as far off as the stem's peak can be, so that it learns to move towards the object)
         windows = set(model.crops) | ({config.calibrated["camera"]} if model.locator is not None else set())
-        jitter = spec.locate_jitter_px if model.locator is not None else 1.0
         centres = {c: torch.from_numpy(train.image_points[c][index, 0]
                                        + rng.normal(0, 2 * jitter / spec.image_size, (len(index), 2))
                                        .astype(np.float32))
@@ -221,8 +226,7 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
                                                                       spec.shift_px, rng)
         if spec.relocate and config.calibrated:
             images, points, batch_targets, centres = relocate_object(model, images, points, batch_targets, centres,
-                                                                     spec.relocate, spec.relocate_patch_px,
-                                                                     table, rng)
+                                                                     spec.relocate, patch, table, rng)
         references = points[config.calibrated["camera"]][:, 2] if config.reference_uv is not None else None
         pred, maps = model(images, batch_ids, lengths[index], return_maps=True, crop_centres=centres,
                            references=references)

@@ -277,7 +277,10 @@ def test_record_label_train_attach_then_lerobot_eval_runs_the_one_checkpoint_on_
         run(bin_dir / "smolmem", "perception", "attach", "--policy", policy, "--perception", tmp_path /
             "perception" / "model", "--output", tmp_path / "seeing")
     # the chosen default reads the top image nine times, shifted; the checkpoint carries the setting
-    assert json.loads((tmp_path / "perception" / "model" / "config.json").read_text())["test_shift_px"] == 1
+    trained = json.loads((tmp_path / "perception" / "model" / "config.json").read_text())
+    assert trained["test_shift_px"] == 1
+    # the windows are set for 128-px cameras: at 64 px they cover the same table with half the pixels
+    assert (trained["locate_px"], trained["yaw_crops"], trained["max_reference_px"]) == (12, {"top": 8}, 4.0)
     settings = json.loads((tmp_path / "seeing" / "config.json").read_text())["layout_perception"]
     assert json.loads(settings)["test_shift_px"] == 1
     run(bin_dir / "lerobot-eval", f"--policy.path={tmp_path / 'seeing'}", "--env.type=smolmem",
