@@ -18,6 +18,7 @@ ROBOT=${1:-so101}
 EPISODES=${EPISODES:-200}
 STEPS=${STEPS:-1600}
 PERCEPTION_STEPS=${PERCEPTION_STEPS:-1000}
+SAVE_FREQ=${SAVE_FREQ:-$STEPS}  # also keep a policy checkpoint every SAVE_FREQ steps (benchmarks/learning_curve.py)
 IMAGE_SIZE=${IMAGE_SIZE:-128}  # the twin's cameras, square pixels (128 or 256); the policy resizes for its VLM
 EVAL_EPISODES=${EVAL_EPISODES:-100}
 SEED=${SEED:-100000}  # the validation block; report on the test block (SEED=200000) once settings are chosen
@@ -32,7 +33,7 @@ NAME=local/${ROBOT}_pick_place
 [ -f "$OUT/perception/model/model.safetensors" ] || "$BIN/smolmem" perception train --robot "$ROBOT" \
     --dataset-root "$OUT/labelled" --calibrated --image-size "$IMAGE_SIZE" --steps "$PERCEPTION_STEPS" --output "$OUT/perception"
 "$BIN/smolmem" train --repo-id "${NAME}_kinematic" --root "$OUT/labelled" --output-dir "$OUT/train" \
-    --preset nano-cpu --world-model-steps 0 --steps "$STEPS" -- --batch_size=32 --policy.use_memory=false \
+    --preset nano-cpu --world-model-steps 0 --steps "$STEPS" --save-freq "$SAVE_FREQ" -- --batch_size=32 --policy.use_memory=false \
     --policy.use_environment_state=true --policy.spatial_keypoints=8 --policy.n_action_steps=50 \
     '--policy.environment_state_ignore=["object.z"]' --policy.prefix_cache_every=2 \
     --policy.scheduler_warmup_steps=$((STEPS / 30)) --policy.scheduler_decay_steps="$STEPS"

@@ -24,6 +24,9 @@ def add_parser(sub) -> None:
     p.add_argument("--backbone", default="nano", help="smolvlm2, nano or tiny (default nano; a --preset sets its own)")
     p.add_argument("--world-model-steps", type=int, default=2000, help="stage-1 steps (0 skips the world model)")
     p.add_argument("--steps", type=int, default=20000, help="stage-2 (policy) steps")
+    p.add_argument("--save-freq", type=int, default=None,
+                   help="also keep a policy checkpoint every this many steps (default: the last one only), e.g. for "
+                        "benchmarks/learning_curve.py")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     p.add_argument("--preset", default=None, choices=sorted(PRESETS),
                    help="a tested argument set: nano-cpu (the demo's CPU recipe) or smolvlm2-gpu (one consumer GPU)")
@@ -40,6 +43,8 @@ def _say(line: str) -> None:
 
 def cmd_train(args) -> int:
     out = args.output_dir
+    if args.save_freq is not None and not 1 <= args.save_freq <= args.steps:
+        raise SmolMemError(f"--save-freq must be 1 to --steps ({args.steps}) (got {args.save_freq})")
     if out.exists() and any(out.iterdir()):
         raise SmolMemError(f"{out} is not empty: choose a new --output-dir (lerobot-train will not overwrite a run)")
     network = {} if args.preset else {"backbone": args.backbone}
@@ -55,7 +60,8 @@ def cmd_train(args) -> int:
         wm_path = run_lerobot_train([*common, *policy_args(training_stage="world_model"),
                                      *train_args(steps=args.world_model_steps, save_freq=args.world_model_steps)],
                                     out / "world_model", say=_say)
-    stage2 = [*common, *policy_args(training_stage="policy"), *train_args(steps=args.steps, save_freq=args.steps),
+    stage2 = [*common, *policy_args(training_stage="policy"),
+              *train_args(steps=args.steps, save_freq=args.save_freq or args.steps),
               *(policy_args(world_model_path=str(wm_path)) if wm_path else policy_args(use_world_model=False))]
     policy = run_lerobot_train(stage2, out / "policy", say=_say)
     print(f"policy: {policy}")

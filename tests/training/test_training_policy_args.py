@@ -100,6 +100,29 @@ def test_smolmem_train_init_from_reaches_both_stages(monkeypatch, tmp_path):
     monkeypatch.setattr(train, "run_lerobot_train", fake_run)
     args = argparse.Namespace(output_dir=tmp_path / "runs", preset="smolvlm2-gpu", backbone="nano", device="cuda",
                               repo_id="you/pick", root=None, world_model_steps=10, steps=20, lerobot_args=[],
-                              init_from="lerobot/smolvla_base")
+                              init_from="lerobot/smolvla_base", save_freq=None)
     assert train.cmd_train(args) == 0
     assert len(runs) == 2 and all("--policy.init_from=lerobot/smolvla_base" in r for r in runs)
+
+
+def test_smolmem_train_keeps_a_checkpoint_every_save_freq_steps(monkeypatch, tmp_path):
+    """`--save-freq N` keeps the policy's checkpoints along the way (a learning curve's); the default keeps the
+    last one only, and a frequency beyond the run is refused before anything starts."""
+    import argparse
+
+    from smolmem.cli import train
+
+    runs = []
+    monkeypatch.setattr(train, "run_lerobot_train", lambda args, out, say: runs.append(args) or out)
+    args = argparse.Namespace(output_dir=tmp_path / "runs", preset="nano-cpu", backbone="nano", device="cpu",
+                              repo_id="you/pick", root=None, world_model_steps=0, steps=1600, init_from=None,
+                              lerobot_args=["--save_freq=7"], save_freq=400)
+    assert train.cmd_train(args) == 0
+    assert [a for a in runs[-1] if a.startswith("--save_freq=")][-1] == "--save_freq=400"  # the last one wins
+    args.save_freq = None
+    train.cmd_train(args)
+    assert [a for a in runs[-1] if a.startswith("--save_freq=")][-1] == "--save_freq=1600"
+    args.save_freq = 2000
+    with pytest.raises(SmolMemError, match="--save-freq must be 1 to --steps"):
+        train.cmd_train(args)
+    assert len(runs) == 2
