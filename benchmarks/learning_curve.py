@@ -74,7 +74,7 @@ def main() -> None:
             wins = sum(bool(e["success"]) for e in info["per_episode"])
             rows.append({"label": label, "step": step, "train_minutes": round(minutes, 1), "successes": wins,
                          "n": len(info["per_episode"]), "pc_success": round(100 * wins / len(info["per_episode"]), 1)})
-            print(f"{label:<12} step {step:>6}  {minutes:6.1f} min  {wins:>4}/{len(info['per_episode'])}")
+            print(f"{label:<12} step {step:>6}  {minutes:6.1f} min  {wins:>4}/{len(info['per_episode'])}", flush=True)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
     old = json.loads(args.out.read_text()) if args.out.is_file() else {"runs": []}

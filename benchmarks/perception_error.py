@@ -52,7 +52,7 @@ def success_by_error(pred: np.ndarray, true: np.ndarray, eval_info: Path, seed: 
     bins = []
     for lo, hi in zip(edges[:-1], edges[1:], strict=True):
         k = (error >= lo) & (error < hi)
-        bins.append({"cube_error_cm": [lo, hi], "episodes": int(k.sum()), "successes": int(success[k].sum())})
+        bins.append({"cube_error_cm": [lo, hi], "n": int(k.sum()), "successes": int(success[k].sum())})
     return {"eval": str(eval_info), "bins": bins}
 
 
@@ -110,7 +110,7 @@ def main() -> None:
     if by_error is not None:
         print(f"\nsuccess by cube error ({args.eval}, test_shift_px {by_error['test_shift_px']})")
         for b in by_error["bins"]:
-            print(f"  {b['cube_error_cm'][0]:>4.1f}-{b['cube_error_cm'][1]:<4.1f} cm {b['episodes']:>4} episodes  "
+            print(f"  {b['cube_error_cm'][0]:>4.1f}-{b['cube_error_cm'][1]:<4.1f} cm {b['n']:>4} episodes  "
                   f"{b['successes']:>4} succeed")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"meta": {**machine_record(), "task": args.task, "robot": args.robot,

@@ -10,7 +10,9 @@
 #   recipes/pixels_from_recording.sh so101            # 200 episodes, 1600 steps: the run in docs/results.md
 #
 # On a 2-core AMD EPYC (AVX2, fp32): recording ~10 min, labelling ~10 s, perception ~6 min, policy ~27 min
-# (prefill ~13 min, then ~0.55 s a step), evaluation ~2.5 min per 100 episodes with two workers.
+# (prefill ~13 min, then ~0.55 s a step), evaluation ~2.5 min per 100 episodes with two workers. IMAGE_SIZE=256
+# (the perception reads the cube with 4x the pixels; the policy still sees 128): recording ~16 min, perception
+# ~18 min, policy ~30 min, 54 min in all (docs/results.md has what it reached).
 # A real SO-101 recording takes the same steps from `smolmem perception label` on (its camera names and sizes as
 # the perception's --cameras / --image-size; the top camera's pose must be the twin's for --calibrated).
 set -euo pipefail
@@ -26,8 +28,10 @@ OUT=${OUT:-outputs/recipes/${ROBOT}_pixels_from_recording}
 BIN=${BIN:-.venv/bin}
 NAME=local/${ROBOT}_pick_place
 
-[ -f "$OUT/dataset/meta/info.json" ] || "$BIN/smolmem" sim record --robot "$ROBOT" --task PickPlace \
-    --episodes "$EPISODES" --image-size "$IMAGE_SIZE" --repo-id "$NAME" --root "$OUT/dataset"
+RESUME=()  # a recording that was interrupted continues to EPISODES (a finished one: nothing to add)
+[ -f "$OUT/dataset/meta/info.json" ] && RESUME=(--resume)
+"$BIN/smolmem" sim record --robot "$ROBOT" --task PickPlace --episodes "$EPISODES" --image-size "$IMAGE_SIZE" \
+    --repo-id "$NAME" --root "$OUT/dataset" "${RESUME[@]}"
 [ -f "$OUT/labelled/meta/info.json" ] || "$BIN/smolmem" perception label --repo-id "$NAME" --root "$OUT/dataset" \
     --robot "$ROBOT" --out-root "$OUT/labelled"
 [ -f "$OUT/perception/model/model.safetensors" ] || "$BIN/smolmem" perception train --robot "$ROBOT" \
