@@ -202,9 +202,9 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
     sched = torch.optim.lr_scheduler.OneCycleLR(optim, max_lr=spec.lr, total_steps=spec.steps, pct_start=0.05)
     curve: list[dict] = []
     t0 = time.perf_counter()
-    jitter = (spec.locate_jitter_px or at_image_size(3, spec.image_size)) if model.locator is not None \
-        else at_image_size(1, spec.image_size)
-    patch = spec.relocate_patch_px or at_image_size(13, spec.image_size)
+    jitter = ((at_image_size(3, spec.image_size) if spec.locate_jitter_px is None else spec.locate_jitter_px)
+              if model.locator is not None else at_image_size(1, spec.image_size))
+    patch = at_image_size(13, spec.image_size) if spec.relocate_patch_px is None else spec.relocate_patch_px
     bar = tqdm(range(1, spec.steps + 1), desc="train layout perception", unit="step")
     for step in bar:
         model.train()

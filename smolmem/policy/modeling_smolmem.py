@@ -13,9 +13,7 @@ every frame; a frame only ever sees the bank built from earlier frames. The netw
 from __future__ import annotations
 
 import logging
-import warnings
 from collections import deque
-from contextlib import nullcontext
 from pathlib import Path
 
 import torch
@@ -25,36 +23,24 @@ from torch import Tensor
 
 from smolmem.console import prints_to_log
 from smolmem.errors import SmolMemError
-from smolmem.numerics import BF16, INT8, resolve_dtype, warn_slow_bf16
+from smolmem.numerics import warn_slow_bf16
 from smolmem.perception.model import LayoutPerception
+from smolmem.policy import weights
 from smolmem.policy.backbone import PrefixEncoding
-from smolmem.policy.configuration_smolmem import CHECKPOINT_FORMAT, SmolMemConfig
+from smolmem.policy.configuration_smolmem import SmolMemConfig
+from smolmem.policy.dataset_fit import fit_to_dataset
 from smolmem.policy.encoder import FrameEncoder
-from smolmem.policy.env_state_noise import hold_ignored, ignored_dims, perception_like_offset, xy_std
+from smolmem.policy.env_state_noise import hold_ignored, ignored_dims, perception_like_offset
 from smolmem.policy.episode_noise import EpisodeNoise
 from smolmem.policy.frame_cache import FrameCache, frame_keys
+from smolmem.policy.inference_numerics import InferenceNumerics
 from smolmem.policy.inputs import PolicyInputs, frame_index, policy_inputs
 from smolmem.policy.memory import BankState
 from smolmem.policy.model import SmolMemModel, perceptual_mask, select_frames
 from smolmem.policy.perceived_layout import PerceivedLayout
 from smolmem.policy.world_model import distillation_loss
-from smolmem.schema import KINEMATIC, LAYOUT, LIVE, environment_state_kind
 
 logger = logging.getLogger(__name__)
-
-PRETRAINED_PREFIXES = ("model.backbone.lm.", "model.backbone.vision.")  # reloaded from their source, not saved
-
-
-def require_trained_world_model(config: SmolMemConfig) -> None:
-    """Training the policy stage with the world model on needs a stage-1 world model to load and freeze: without
-    one it would be a random network, frozen, fused into every chunk."""
-    if (config.training_stage == "policy" and config.use_world_model and not config.world_model_path
-            and not config.pretrained_path):
-        raise SmolMemError("the world model is on (--policy.use_world_model=true, the default) but none was trained: "
-                           "train both stages with `smolmem train`, or stage 1 with --policy.training_stage="
-                           "world_model and pass its pretrained_model as --policy.world_model_path, or train without "
-                           "it: --policy.use_world_model=false")
-
 
 class SmolMemPolicy(PreTrainedPolicy):
     config_class = SmolMemConfig
@@ -80,32 +66,12 @@ class SmolMemPolicy(PreTrainedPolicy):
         else:
             self.model = SmolMemModel(config, max(1, self.state_dim), self.action_dim, len(self.camera_keys))
         meta = kwargs.get("dataset_meta")
-        if meta is not None and getattr(meta, "root", None) is not None:  # training: the dataset's units must match
-            from smolmem.curate.units import require_units
-
-            require_units(meta.features, Path(meta.root), meta.robot_type, config.joint_units,
-                          f"dataset {getattr(meta, 'repo_id', meta.root)}")
-            require_trained_world_model(config)
-        if meta is not None and getattr(meta, "fps", None):
-            config.dataset_fps = float(meta.fps)
-        if meta is not None and OBS_ENV_STATE in (getattr(meta, "features", None) or {}) and not config.use_environment_state:
-            logger.info("the dataset carries %s (a simulator's privileged state); this policy does not read it: it "
-                        "learns from the cameras, joints and instruction only (--policy.use_environment_state=true "
-                        "trains the upper bound that is told it)", OBS_ENV_STATE)
-        if meta is not None and config.use_environment_state:  # evaluation must give the kind it was trained on
-            names = getattr(meta, "features", {}).get(OBS_ENV_STATE, {}).get("names") or []
-            kind = environment_state_kind(names, (LAYOUT, LIVE, KINEMATIC))
-            if kind:
-                config.environment_state_kind = kind
-            std = (getattr(meta, "stats", None) or {}).get(OBS_ENV_STATE, {}).get("std")
-            if kind and std is not None and len(names) == len(std):  # the training noise's scale
-                config.environment_state_std = xy_std(names, std)
-        self.perceived_layout = self._build_perceived_layout(config, meta)
+        fit_to_dataset(config, meta)
+        self.perceived_layout = PerceivedLayout.for_policy(config, meta)
         self._warned_no_frame_index = False
         self._ignored_env_dims = ignored_dims(config.environment_state_ignore)
         self.encoder = FrameEncoder(self.model, config)  # the frozen parts' outputs, cached in training
-        self._bf16 = False
-        self._int8 = False
+        self.numerics = InferenceNumerics(self.model, config)
         if config.use_amp and str(config.device or "cpu").startswith("cpu"):
             warn_slow_bf16("--policy.use_amp=true (bf16 autocast)")
         if config.world_model_path and load_world_model:  # a saved stage-2 checkpoint carries its world model
@@ -116,21 +82,6 @@ class SmolMemPolicy(PreTrainedPolicy):
             self.model.backbone.connector.requires_grad_(False)
             self.model.state_proj.requires_grad_(False)
         self.reset()
-
-    @staticmethod
-    def _build_perceived_layout(config: SmolMemConfig, meta) -> PerceivedLayout | None:
-        """The checkpoint's own layout perception: read from `layout_perception_path` when training starts, rebuilt
-        from the settings in the config when a checkpoint loads (its weights are in the checkpoint)."""
-        if not config.use_environment_state or not (config.layout_perception or config.layout_perception_path):
-            return None
-        if config.layout_perception:
-            return PerceivedLayout(config.layout_perception, config.env_state_feature.shape[0])
-        stats = (getattr(meta, "stats", None) or {}).get(OBS_ENV_STATE, {})
-        if stats.get("mean") is None or stats.get("std") is None:
-            raise SmolMemError(f"--policy.layout_perception_path needs the dataset's {OBS_ENV_STATE} statistics "
-                               "(meta/stats.json) to normalise what it perceives as training did")
-        return PerceivedLayout.from_perception(LayoutPerception.load(config.layout_perception_path), config,
-                                               stats["mean"], stats["std"])
 
     def attach_layout_perception(self, perception: LayoutPerception, mean, std) -> None:
         """Make `perception` part of this policy (a policy told the layout, trained without one): `mean` and `std`
@@ -300,46 +251,22 @@ class SmolMemPolicy(PreTrainedPolicy):
         return (per_sample if reduction == "none" else loss), {"world_model_loss": loss.item()}
 
     # ---------------------------------------------------------------- inference
-    def _apply_inference_dtype(self) -> None:
-        """`--policy.inference_dtype` takes effect at the first inference call in eval mode; `auto` is bf16 only
-        on a CPU with native bf16 (on another device it stays float32)."""
-        if self.training or self._bf16 or self._int8:
-            return
-        requested = self.config.inference_dtype
-        if requested == "auto" and not self._on_cpu:
-            return
-        resolved = resolve_dtype(requested)
-        if resolved == BF16:
-            self.set_inference_dtype(torch.bfloat16)
-        elif resolved == INT8:
-            self.set_inference_dtype(INT8)
-
-    @property
-    def _on_cpu(self) -> bool:
-        return self.model.expert.action_in.weight.device.type == "cpu"
-
     def train(self, mode: bool = True):
-        if mode and getattr(self, "_int8", False):
-            raise SmolMemError("this policy's backbone was quantised to int8 for inference; reload the checkpoint "
-                               "to train it")
-        super().train(mode)
-        if mode and getattr(self, "_bf16", False):
-            logger.warning("training after bf16 inference: the action expert goes back to float32")
-            self.model.expert.float()
-            self._bf16 = False
-        return self
+        numerics = getattr(self, "numerics", None)  # nn.Module's own __init__ may call train() before it exists
+        if mode and numerics is not None:
+            numerics.for_training()
+        return super().train(mode)
 
     @torch.no_grad()
     def observe(self, batch: dict[str, Tensor]) -> None:
         """Encode the current frame and write it to memory without predicting actions."""
-        self._apply_inference_dtype()
+        if not self.training:
+            self.numerics.apply_requested()
         images, cam_mask, state, lang_ids, lang_mask = self.inputs(batch)
         enc = self.encoder.encode(PolicyInputs(images[:, -1:], cam_mask, state[:, -1:], lang_ids, lang_mask))
         self._attach_env_state(enc, batch, last_only=True)
         t = torch.full((enc.cognitive.shape[0],), float(self._step), device=enc.cognitive.device)
-        # bf16 fast path: retrieval, consolidation and imagination under autocast (fp32 weights and bank)
-        fast = torch.autocast(enc.cognitive.device.type, dtype=torch.bfloat16) if self._bf16 else nullcontext()
-        with fast:
+        with self.numerics.autocast(enc.cognitive.device.type):
             extra, extra_mask, self._bank = self.model.memory_step(enc, self._bank, t)
         self._observed = (self._step, enc, extra, extra_mask)
 
@@ -368,97 +295,30 @@ class SmolMemPolicy(PreTrainedPolicy):
 
     def set_inference_dtype(self, dtype: torch.dtype | str) -> None:
         """CPU fast path: frozen backbone and action expert in bf16; memory and world model under bf16 autocast
-        (their weights and the bank stay fp32). `"int8"`: the frozen backbone's linear layers in dynamic int8
-        (weights int8, activations quantised per call), everything else fp32; irreversible, so the policy
-        can no longer train.
+        (their weights and the bank stay fp32). `"int8"`: the frozen backbone's linear layers in dynamic int8,
+        everything else fp32; irreversible, so the policy can no longer train (`policy/inference_numerics.py`).
 
         For deployment; train in fp32 (or with LeRobot's `--policy.use_amp`)."""
-        if dtype == INT8:
-            if not self._on_cpu:
-                raise SmolMemError("--policy.inference_dtype=int8 runs on the CPU only (dynamic int8 kernels)")
-            if self.config.smolvla_config:
-                raise SmolMemError("--policy.inference_dtype=int8 does not apply to a policy started from SmolVLA "
-                                   "(LeRobot's SmolVLA layers read their weights' dtype): use float32, or bfloat16 "
-                                   "on a CPU with native bf16")
-            quantize = getattr(getattr(torch.ao, "quantization", None), "quantize_dynamic", None)
-            if quantize is None:
-                raise SmolMemError(f"--policy.inference_dtype=int8 needs torch.ao.quantization, which torch "
-                                   f"{torch.__version__} no longer has; use float32")
-            with warnings.catch_warnings():  # its deprecation notice: smolmem pins a torch that still has it
-                warnings.simplefilter("ignore", DeprecationWarning)
-                for module in self.model.backbone.frozen_modules():
-                    quantize(module, {torch.nn.Linear}, dtype=torch.qint8, inplace=True)
-            self._int8 = True
-            return
-        dtype = getattr(torch, dtype) if isinstance(dtype, str) else dtype
-        if dtype == torch.bfloat16 and self._on_cpu:
-            warn_slow_bf16("bf16 inference (--policy.inference_dtype=bfloat16)")
-        for module in self.model.backbone.frozen_modules():
-            module.to(dtype)
-        self.model.expert.to(dtype)
-        self._bf16 = dtype == torch.bfloat16
+        self.numerics.set(dtype)
 
     # ---------------------------------------------------------------- checkpoints
     def load_world_model(self, path: str | Path) -> None:
         """Load (and freeze) the world model of a stage-1 checkpoint (a folder or a model.safetensors file)."""
-        from safetensors.torch import load_file
-
-        file = Path(path) / "model.safetensors" if Path(path).is_dir() else Path(path)
-        if not file.is_file():
-            raise SmolMemError(f"no world-model checkpoint at {path}: point --policy.world_model_path at the "
-                               "pretrained_model folder of a training_stage=world_model run")
-        prefix = "model.world_model."
-        state = {k[len(prefix):]: v for k, v in load_file(str(file)).items() if k.startswith(prefix)}
-        if not state:
-            raise SmolMemError(f"{file} holds no world model (keys '{prefix}*')")
-        self.model.world_model.load_state_dict(state)
+        weights.load_world_model(self.model.world_model, path)
 
     def _save_pretrained(self, save_directory: Path, state_dict: dict[str, Tensor] | None = None) -> None:
-        if state_dict is None and self.config.backbone != "tiny":
-            # the frozen pretrained backbone is reloaded from its own source; checkpoints keep what was trained
-            state_dict = {k: v for k, v in self.state_dict().items() if not k.startswith(PRETRAINED_PREFIXES)}
-        super()._save_pretrained(save_directory, state_dict)
+        super()._save_pretrained(save_directory, state_dict if state_dict is not None else
+                                 weights.saved_state_dict(self, self.config))
 
     @classmethod
     def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
-        """LeRobot's loader, quiet about the frozen pretrained backbone that checkpoints leave out on purpose, and
-        strict about everything else: a part left at its random initialisation would act without a word."""
-        from lerobot.utils.device_utils import resolve_safetensors_device
-        from safetensors.torch import load_model
-
-        fix = "Was config.json edited, or written by another smolmem version? Use the config.json saved with them"
-        try:
-            missing, unexpected = load_model(model, model_file, strict=False,
-                                             device=resolve_safetensors_device(map_location))
-        except RuntimeError as err:  # torch: a tensor of another shape
-            shapes = [line.strip().rstrip(".") for line in str(err).splitlines() if "size mismatch" in line]
-            raise SmolMemError(f"the weights in {model_file} do not match its SmolMem config: "
-                               f"{'; '.join(shapes[:3]) or str(err)[:300]}. {fix}") from None
-        missing, unexpected = sorted(missing), sorted(unexpected)
-        if model.config.backbone != "tiny":
-            missing = [k for k in missing if not k.startswith(PRETRAINED_PREFIXES)]
-        if missing or unexpected:
-            raise SmolMemError(f"the weights in {model_file} do not match its SmolMem config: missing {missing[:5]}, "
-                               f"unexpected {unexpected[:5]}. {fix}")
+        weights.load_strictly(model, model.config, model_file, map_location)
         return model
 
     @classmethod
     def from_pretrained(cls, pretrained_name_or_path, *, config=None, **kwargs):
-        if config is None:
-            from lerobot.configs.policies import PreTrainedConfig
-
-            try:
-                config = PreTrainedConfig.from_pretrained(pretrained_name_or_path, **{
-                    k: v for k, v in kwargs.items() if k in ("revision", "local_files_only", "token", "cache_dir")})
-            except Exception as err:  # draccus raises on an unknown or mismatching type
-                raise SmolMemError(f"{pretrained_name_or_path} is not a readable LeRobot policy checkpoint "
-                                   f"({type(err).__name__}: {str(err).splitlines()[0][:200]})") from err
-        if not isinstance(config, SmolMemConfig):
-            raise SmolMemError(f"{pretrained_name_or_path} is a '{config.type}' policy, not smolmem: load it with "
-                               f"LeRobot's --policy.path or the {type(config).__name__.removesuffix('Config')}Policy class")
-        if config.checkpoint_format > CHECKPOINT_FORMAT:
-            raise SmolMemError(f"{pretrained_name_or_path} was saved by a newer smolmem (checkpoint format "
-                               f"{config.checkpoint_format}, this one reads {CHECKPOINT_FORMAT}): upgrade smolmem")
+        config = (weights.read_checkpoint_config(pretrained_name_or_path, **kwargs) if config is None
+                  else weights.require_smolmem_config(config, pretrained_name_or_path))
         kwargs.setdefault("load_world_model", False)  # its weights are in this checkpoint already
         with prints_to_log(logger):  # LeRobot prints where it loads the weights from
             policy = super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)

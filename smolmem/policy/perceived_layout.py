@@ -14,6 +14,7 @@ import json
 from dataclasses import asdict
 
 import torch
+from lerobot.utils.constants import OBS_ENV_STATE
 from torch import Tensor, nn
 
 from smolmem.errors import SmolMemError
@@ -53,6 +54,22 @@ class PerceivedLayout(nn.Module):
         module.perception.load_state_dict(perception.state_dict())
         module.set_statistics(mean, std)
         return module
+
+    @classmethod
+    def for_policy(cls, config, meta) -> PerceivedLayout | None:
+        """A policy's own layout perception (None: it has none): read from `layout_perception_path` when training
+        starts (normalised with the dataset's statistics in `meta`), rebuilt from the settings in the config when a
+        checkpoint loads (its weights are in the checkpoint)."""
+        if not config.use_environment_state or not (config.layout_perception or config.layout_perception_path):
+            return None
+        if config.layout_perception:
+            return cls(config.layout_perception, config.env_state_feature.shape[0])
+        stats = (getattr(meta, "stats", None) or {}).get(OBS_ENV_STATE, {})
+        if stats.get("mean") is None or stats.get("std") is None:
+            raise SmolMemError(f"--policy.layout_perception_path needs the dataset's {OBS_ENV_STATE} statistics "
+                               "(meta/stats.json) to normalise what it perceives as training did")
+        return cls.from_perception(LayoutPerception.load(config.layout_perception_path), config, stats["mean"],
+                                   stats["std"])
 
     @property
     def cameras(self) -> list[str]:

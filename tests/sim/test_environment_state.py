@@ -80,7 +80,7 @@ def test_the_policy_reads_the_state_only_when_asked_and_it_changes_the_actions(t
     # trained on a dataset that carries the state, a pixel-only policy says it ignores it
     from types import SimpleNamespace
 
-    with caplog.at_level(logging.INFO, logger="smolmem.policy.modeling_smolmem"):
+    with caplog.at_level(logging.INFO, logger="smolmem.policy.dataset_fit"):
         SmolMemPolicy(env_state_config(), dataset_meta=SimpleNamespace(features={OBS_ENV_STATE: {}}))
     assert "this policy does not read it" in caplog.text
     plain.save_pretrained(tmp_path / "plain")
