@@ -9,20 +9,28 @@ import numpy as np
 
 from smolmem.errors import SmolMemError
 
+HUB_OPTIONS = ("revision", "local_files_only", "token", "cache_dir")  # of `from_pretrained`, passed to the Hub
 
-def load_policy_config(path: str):
-    """The checkpoint's LeRobot config, with a clear error when it is not one."""
+
+def read_policy_config(path: str | Path, **hub_options):
+    """A checkpoint's LeRobot config (any policy type), with a clear error when the folder or Hub id is not one.
+    `hub_options`: those of `from_pretrained` named in HUB_OPTIONS; others are ignored."""
     import lerobot.policies  # noqa: F401  (registers LeRobot's own policy types: act, diffusion, smolvla, ...)
     from lerobot.configs.policies import PreTrainedConfig
 
     import smolmem.policy  # noqa: F401  (registers --policy.type=smolmem)
 
     try:
-        cfg = PreTrainedConfig.from_pretrained(path)
-    except Exception as err:  # a missing folder, an offline Hub, an unknown type
-        raise SmolMemError(f"cannot read a LeRobot policy checkpoint at {path!r} ({type(err).__name__}: "
+        return PreTrainedConfig.from_pretrained(path, **{k: v for k, v in hub_options.items() if k in HUB_OPTIONS})
+    except Exception as err:  # a missing folder, an offline Hub, an unknown or mismatching type
+        raise SmolMemError(f"cannot read a LeRobot policy checkpoint at {str(path)!r} ({type(err).__name__}: "
                            f"{str(err).splitlines()[0][:200] if str(err) else ''}); pass a pretrained_model folder "
                            "or a Hub model id") from err
+
+
+def load_policy_config(path: str):
+    """The checkpoint's LeRobot config, ready for LeRobot's `make_policy` (its pretrained_path set)."""
+    cfg = read_policy_config(path)
     cfg.pretrained_path = Path(path) if Path(path).exists() else path
     return cfg
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict
+from typing import TYPE_CHECKING
 
 import torch
 from lerobot.utils.constants import OBS_ENV_STATE
@@ -19,6 +20,11 @@ from torch import Tensor, nn
 
 from smolmem.errors import SmolMemError
 from smolmem.perception.model import LayoutPerception, LayoutPerceptionConfig, decode_targets
+
+if TYPE_CHECKING:
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    from smolmem.policy.configuration_smolmem import SmolMemConfig
 
 NORMALIZER_EPS = 1e-8  # LeRobot's NormalizerProcessorStep: (x - mean) / (std + eps)
 
@@ -56,7 +62,7 @@ class PerceivedLayout(nn.Module):
         return module
 
     @classmethod
-    def for_policy(cls, config, meta) -> PerceivedLayout | None:
+    def for_policy(cls, config: SmolMemConfig, meta: LeRobotDatasetMetadata | None) -> PerceivedLayout | None:
         """A policy's own layout perception (None: it has none): read from `layout_perception_path` when training
         starts (normalised with the dataset's statistics in `meta`), rebuilt from the settings in the config when a
         checkpoint loads (its weights are in the checkpoint)."""

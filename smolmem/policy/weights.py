@@ -5,11 +5,16 @@ and a checkpoint of another type or a newer format is refused with the fix."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from torch import Tensor, nn
 
 from smolmem.errors import SmolMemError
+from smolmem.policy.checkpoint import read_policy_config
 from smolmem.policy.configuration_smolmem import CHECKPOINT_FORMAT, SmolMemConfig
+
+if TYPE_CHECKING:
+    from lerobot.configs.policies import PreTrainedConfig
 
 PRETRAINED_PREFIXES = ("model.backbone.lm.", "model.backbone.vision.")  # reloaded from their source, not saved
 _FIX = "Was config.json edited, or written by another smolmem version? Use the config.json saved with them"
@@ -58,21 +63,15 @@ def load_world_model(world_model: nn.Module, path: str | Path) -> None:
     world_model.load_state_dict(state)
 
 
-def read_checkpoint_config(path, **kwargs) -> SmolMemConfig:
+def read_checkpoint_config(path: str | Path, **hub_options) -> SmolMemConfig:
     """A checkpoint's SmolMem config; another policy type or a newer checkpoint format is refused, saying how to
-    load it instead. `kwargs`: the Hub options of `from_pretrained` (revision, token, ...)."""
-    from lerobot.configs.policies import PreTrainedConfig
-
-    try:
-        config = PreTrainedConfig.from_pretrained(path, **{
-            k: v for k, v in kwargs.items() if k in ("revision", "local_files_only", "token", "cache_dir")})
-    except Exception as err:  # draccus raises on an unknown or mismatching type
-        raise SmolMemError(f"{path} is not a readable LeRobot policy checkpoint "
-                           f"({type(err).__name__}: {str(err).splitlines()[0][:200]})") from err
-    return require_smolmem_config(config, path)
+    load it instead. `hub_options`: those of `from_pretrained` (revision, token, ...)."""
+    return require_smolmem_config(read_policy_config(path, **hub_options), path)
 
 
-def require_smolmem_config(config, path) -> SmolMemConfig:
+def require_smolmem_config(config: PreTrainedConfig, path: str | Path) -> SmolMemConfig:
+    """`config` as a SmolMem config, or an error naming what it is and how to load it (another policy type), or
+    that this smolmem is too old for it (a newer checkpoint format)."""
     if not isinstance(config, SmolMemConfig):
         raise SmolMemError(f"{path} is a '{config.type}' policy, not smolmem: load it with LeRobot's --policy.path "
                            f"or the {type(config).__name__.removesuffix('Config')}Policy class")
