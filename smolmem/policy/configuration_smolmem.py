@@ -164,6 +164,9 @@ class SmolMemConfig(PreTrainedConfig):
     scheduler_warmup_steps: int = 1000
     scheduler_decay_steps: int = 30000
     scheduler_decay_lr: float = 2.5e-6
+    # An exponential moving average of the trained weights (`policy/weight_average.py`), updated after every
+    # optimiser step; checkpoints save the average. 0: off (the last step's weights, as LeRobot's policies).
+    weight_average_decay: float = 0.0
 
     def __post_init__(self):
         super().__post_init__()
@@ -193,6 +196,9 @@ class SmolMemConfig(PreTrainedConfig):
             raise ValueError("--policy.training_stage must be 'world_model' or 'policy'")
         if self.inference_dtype not in ("auto", "float32", "bfloat16", "int8"):
             raise ValueError("--policy.inference_dtype must be 'auto', 'float32', 'bfloat16' or 'int8'")
+        if not 0.0 <= self.weight_average_decay < 1.0:
+            raise ValueError(f"--policy.weight_average_decay must be 0 (off) or in (0, 1), e.g. 0.995; got "
+                             f"{self.weight_average_decay}")
         if self.training_stage == "world_model" and not self.use_world_model:
             raise ValueError("training_stage=world_model needs use_world_model=true")
 

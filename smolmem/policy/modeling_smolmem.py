@@ -38,6 +38,7 @@ from smolmem.policy.inputs import PolicyInputs, frame_index, policy_inputs
 from smolmem.policy.memory import BankState
 from smolmem.policy.model import SmolMemModel, perceptual_mask, select_frames
 from smolmem.policy.perceived_layout import PerceivedLayout
+from smolmem.policy.weight_average import WeightAverage
 from smolmem.policy.world_model import distillation_loss
 
 logger = logging.getLogger(__name__)
@@ -81,6 +82,7 @@ class SmolMemPolicy(PreTrainedPolicy):
         if config.freeze_connector:
             self.model.backbone.connector.requires_grad_(False)
             self.model.state_proj.requires_grad_(False)
+        self.weight_average: WeightAverage | None = None  # built at the first update(), so inference holds no copy
         self.reset()
 
     def attach_layout_perception(self, perception: LayoutPerception, mean, std) -> None:
@@ -234,6 +236,15 @@ class SmolMemPolicy(PreTrainedPolicy):
         pads = torch.cat([action_pad[:, s:s + n] | ~frame_valid[:, i:i + 1] for i, s in enumerate(starts)])
         return self.model.flow_loss(ctx, chunks, pads).view(g, b).T
 
+    def update(self) -> None:
+        """After every optimiser step (LeRobot's training loop calls it): fold the weights into their average
+        when `--policy.weight_average_decay` is on."""
+        if not self.config.weight_average_decay:
+            return
+        if self.weight_average is None:
+            self.weight_average = WeightAverage(self, self.config.weight_average_decay)
+        self.weight_average.update(self)
+
     def _world_model_loss(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         images, cam_mask, _, _, _ = self.inputs(batch)
         b, g = images.shape[:2]
@@ -307,8 +318,11 @@ class SmolMemPolicy(PreTrainedPolicy):
         weights.load_world_model(self.model.world_model, path)
 
     def _save_pretrained(self, save_directory: Path, state_dict: dict[str, Tensor] | None = None) -> None:
-        super()._save_pretrained(save_directory, state_dict if state_dict is not None else
-                                 weights.saved_state_dict(self, self.config))
+        if state_dict is None:
+            state_dict = weights.saved_state_dict(self, self.config)
+            if self.weight_average is not None:  # the averaged weights are the ones to deploy
+                state_dict = self.weight_average.averaged(state_dict if state_dict is not None else self.state_dict())
+        super()._save_pretrained(save_directory, state_dict)
 
     @classmethod
     def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
