@@ -71,7 +71,7 @@ def paired_eval(path: str, episodes: int) -> dict:
     wins = {d: sum(e["success"] for e in eps) for d, eps in out.items()}
     differ = sum(a["success"] != b["success"] for a, b in zip(out["float32"], out["int8"], strict=True))
     return {"task": "CueRecall", "seeds": f"400000-{400000 + episodes - 1} (validation)", "episodes": episodes,
-            "successes": wins, "episodes_that_differ": differ}
+            "by_dtype": {d: {"successes": w, "n": episodes} for d, w in wins.items()}, "episodes_that_differ": differ}
 
 
 def main() -> None:

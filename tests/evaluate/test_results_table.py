@@ -91,13 +91,33 @@ def test_the_policy_pages_latency_tables_are_the_stored_benchmarks():
     assert f"| SmolMem 256 px fp32 | {row['chunk_s']:.2f} s | {row['chunk_ratio_vs_smolvla']:.2f} |" in generated
 
 
-@pytest.mark.parametrize("page", ["docs/results.md", "README.md", "recipes/README.md"])
+PAGES = ["docs/results.md", "README.md", "recipes/README.md", "docs/twins.md", "docs/policy.md", "docs/serving.md",
+         "docs/curation.md", "docs/hardware.md"]
+NOT_RESULTS = {(360, 4095), (2, 3)}  # a joint's degrees per encoder step, a fraction of a grid: arithmetic, not runs
+EVAL_BLOCKS = (20, 40, 50, 100, 200)  # episodes a quoted "k of N" or "a → b of N" counts (not "16 of 32 layers")
+
+
+def _quoted_fractions(text: str) -> set[tuple[int, int]]:
+    fractions = {(int(k), int(n)) for k, n in re.findall(r"\b(\d+)/(\d+)\b", text)}
+    for a, b, n in re.findall(r"\b(\d+)(?: → (\d+))? of (\d+)\b", text):
+        if int(n) in EVAL_BLOCKS:
+            fractions |= {(int(k), int(n)) for k in (a, b) if k}
+    return fractions - NOT_RESULTS
+
+
+def test_quoted_fractions_are_read_in_both_forms():
+    assert _quoted_fractions("61/100 and 85 → 87 of 100, 16 of 32 layers, 360/4095°") == {(61, 100), (85, 100),
+                                                                                          (87, 100)}
+
+
+@pytest.mark.parametrize("page", PAGES)
 def test_every_success_fraction_on_a_page_is_in_a_stored_result(page):
     found: set = set()
     for file in RESULTS.glob("*.json"):
         _fractions_in(json.loads(file.read_text()), found)
-    fractions = {(int(k), int(n)) for k, n in re.findall(r"\b(\d+)/(\d+)\b", (REPO / page).read_text())}
-    assert fractions, f"{page} quotes no success fraction: the check would prove nothing"
+    fractions = _quoted_fractions((REPO / page).read_text())
+    if page in ("docs/results.md", "README.md", "recipes/README.md"):  # the pages that must quote results
+        assert fractions, f"{page} quotes no success fraction: the check would prove nothing"
     assert fractions <= found, f"{page} quotes fractions in no benchmarks/results JSON: {sorted(fractions - found)}"
 
 
