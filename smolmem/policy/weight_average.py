@@ -1,11 +1,12 @@
 """An exponential moving average of the trained weights, the weights a checkpoint deploys when it is on.
 
-Flow-matching policies trained for a few thousand steps end on whatever the last noisy updates left; two training
-seeds with the same final loss can differ a lot in closed loop. Averaging the weights over the last few hundred
-steps (Polyak averaging, as diffusion policies and TD-MPC do) smooths that out at the cost of one copy of the
-trained parameters. LeRobot's training loop calls `policy.update()` after every optimiser step; SmolMemPolicy
-passes it here. The decay warms up as `min(decay, (1 + n) / (10 + n))` after n updates, so the average of a short
-run is not dominated by its random start. Checkpoints save the average; resuming a run starts from it.
+Flow-matching policies trained for a few thousand steps end on whatever the last noisy updates left, and two
+training seeds with the same final loss can differ a lot in closed loop. The average of the last few hundred steps'
+weights (Polyak averaging, as diffusion policies and TD-MPC keep) costs one copy of the trained parameters; what it
+moved on held-out seeds is in `docs/results.md`.
+LeRobot's training loop calls `policy.update()` after every optimiser step; SmolMemPolicy passes it here. The decay
+warms up as `min(decay, (1 + n) / (10 + n))` after n updates, so the average of a short run is not dominated by its
+random start. Checkpoints save the average; resuming a run starts from it.
 """
 
 from __future__ import annotations
