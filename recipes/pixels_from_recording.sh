@@ -9,8 +9,9 @@
 #
 #   recipes/pixels_from_recording.sh so101            # 200 episodes, 1600 steps: the run in docs/results.md
 #
-# On a 2-core AMD EPYC (AVX2, fp32): recording ~10 min, labelling ~10 s, perception ~6 min, policy ~30 min
-# (prefill ~10 min, then ~0.7 s a step), evaluation ~2.5 min per 100 episodes with two workers. IMAGE_SIZE=256
+# On a 2-core AMD EPYC (AVX2, fp32), nothing else running: recording ~10 min, labelling ~10 s, perception ~6 min,
+# policy ~20 min (prefill ~5 min, then ~0.55 s a step; a second job on the cores makes it several times slower),
+# evaluation ~2.5 min per 100 episodes with two workers. IMAGE_SIZE=256
 # (the perception reads the cube with 4x the pixels; the policy still sees 128): recording ~16 min, perception
 # ~18 min, policy ~30 min, 54 min in all (docs/results.md has what it reached).
 # A real SO-101 recording takes the same steps from `smolmem perception label` on (its camera names and sizes as

@@ -234,7 +234,7 @@ def test_checkpoint_of_another_policy_type_is_a_clear_error(tmp_path):
     cfg._save_pretrained(tmp_path)
     with pytest.raises(SmolMemError, match="'act' policy, not smolmem"):
         SmolMemPolicy.from_pretrained(tmp_path)
-    # the one checkpoint reader: an empty folder gets the same message here as in `smolmem eval` and the server
+    # the one checkpoint reader: a missing folder gets the same message here as in `smolmem eval` and the server
     with pytest.raises(SmolMemError, match="cannot read a LeRobot policy checkpoint.*pretrained_model folder"):
         SmolMemPolicy.from_pretrained(tmp_path / "missing")
 
