@@ -21,6 +21,9 @@ ROBOT=${1:-so101}
 EPISODES=${EPISODES:-200}
 STEPS=${STEPS:-1600}
 PERCEPTION_STEPS=${PERCEPTION_STEPS:-1000}
+# the checkpoint keeps an exponential moving average of the policy's weights (0 = the last step's weights): four
+# training seeds gave 77-83/100 averaged against 61-85/100 plain on the validation block (docs/results.md)
+WEIGHT_AVERAGE=${WEIGHT_AVERAGE:-0.995}
 SAVE_FREQ=${SAVE_FREQ:-$STEPS}  # also keep a policy checkpoint every SAVE_FREQ steps (benchmarks/learning_curve.py)
 IMAGE_SIZE=${IMAGE_SIZE:-128}  # the twin's cameras, square pixels (128 or 256); the policy resizes for its VLM
 EVAL_EPISODES=${EVAL_EPISODES:-100}
@@ -41,7 +44,8 @@ RESUME=()  # a recording that was interrupted continues to EPISODES (a finished 
     --preset nano-cpu --world-model-steps 0 --steps "$STEPS" --save-freq "$SAVE_FREQ" -- --batch_size=32 --policy.use_memory=false \
     --policy.use_environment_state=true --policy.spatial_keypoints=8 --policy.n_action_steps=50 \
     '--policy.environment_state_ignore=["object.z"]' --policy.prefix_cache_every=2 \
-    --policy.scheduler_warmup_steps=$((STEPS / 30)) --policy.scheduler_decay_steps="$STEPS"
+    --policy.scheduler_warmup_steps=$((STEPS / 30)) --policy.scheduler_decay_steps="$STEPS" \
+    --policy.weight_average_decay="$WEIGHT_AVERAGE"
 [ -d "$OUT/seeing" ] || "$BIN/smolmem" perception attach --policy "$OUT/train/policy/checkpoints/last/pretrained_model" \
     --perception "$OUT/perception/model" --output "$OUT/seeing"
 "$BIN/smolmem" eval --policy "$OUT/seeing" --robot "$ROBOT" --task PickPlace --episodes "$EVAL_EPISODES" \
