@@ -8,6 +8,7 @@
 # `lerobot-eval --policy.path=OUT/seeing --env.type=smolmem --env.task=SO101PickPlace-v0` runs on pixels.
 #
 #   recipes/pixels_from_recording.sh so101            # 200 episodes, 1600 steps: the run in docs/results.md
+#   IMAGE_SIZE=256 STEPS=3200 recipes/pixels_from_recording.sh so101   # the longer recipe (~72 min)
 #
 # On a 2-core AMD EPYC (AVX2, fp32), nothing else running: recording ~10 min, labelling ~10 s, perception ~6 min,
 # policy ~20 min (prefill ~5 min, then ~0.55 s a step; a second job on the cores makes it several times slower),
