@@ -7,16 +7,17 @@ import argparse
 from pathlib import Path
 
 from smolmem.errors import SmolMemError
-
-# Chosen on validation seeds 100000-100099 (benchmarks/results/pick_place_from_recording.json)
-DATASET_SHIFT_PX = 10
-DATASET_HEATMAP_WEIGHT = 1.0
-DATASET_RELOCATE = 0.5
-DATASET_LOCATE_PX = 24
-DATASET_FIND_OBJECT = True
-DATASET_ARM_REFERENCE = True
-DATASET_TEST_SHIFT_PX = 1
-RENDER_HEATMAP_WEIGHT = 0.1
+from smolmem.perception.tuned import (
+    RECORDING_ARM_REFERENCE,
+    RECORDING_FIND_OBJECT,
+    RECORDING_FRAMES_PER_EPISODE,
+    RECORDING_HEATMAP_WEIGHT,
+    RECORDING_LOCATE_PX,
+    RECORDING_RELOCATE,
+    RECORDING_SHIFT_PX,
+    RECORDING_TEST_SHIFT_PX,
+    RENDER_HEATMAP_WEIGHT,
+)
 
 
 def add_parser(sub) -> None:
@@ -57,32 +58,33 @@ def add_parser(sub) -> None:
                     help="with --dataset-root: the cameras' poses are known (the twin's rig), so the keypoints are "
                          "taught where the grasp and release points appear and the top camera places them by "
                          "geometry")
-    tr.add_argument("--frames-per-episode", type=int, default=8,
-                    help="with --dataset-root: frames read before each grasp (default 8, every 4th)")
+    tr.add_argument("--frames-per-episode", type=int, default=RECORDING_FRAMES_PER_EPISODE,
+                    help=f"with --dataset-root: frames read before each grasp (default {RECORDING_FRAMES_PER_EPISODE}, "
+                         "every 4th)")
     tr.add_argument("--shift-px", type=int, default=None,
-                    help=f"with --calibrated: shift augmentation of the top image, in pixels (default {DATASET_SHIFT_PX} "
+                    help=f"with --calibrated: shift augmentation of the top image, in pixels (default {RECORDING_SHIFT_PX} "
                          "at 128 px, scaled with --image-size)")
     tr.add_argument("--relocate", type=float, default=None,
                     help="with --calibrated: share of top images whose object is moved to another spot of the "
-                         f"table, its label with it (default {DATASET_RELOCATE}; 0: off)")
+                         f"table, its label with it (default {RECORDING_RELOCATE}; 0: off)")
     tr.add_argument("--locate-px", type=int, default=None,
                     help="with --calibrated: side in pixels of the full-resolution window the object is found again "
-                         f"in before its ray is cast (default {DATASET_LOCATE_PX} at 128 px, scaled with "
+                         f"in before its ray is cast (default {RECORDING_LOCATE_PX} at 128 px, scaled with "
                          "--image-size; 0: the coarse peak alone)")
     tr.add_argument("--find-object", action=argparse.BooleanOptionalAction, default=None,
                     help="with --calibrated: the keypoints find the object itself, where it sat between the open "
                          "jaws, and the grasp point is placed from it (default "
-                         f"{'on' if DATASET_FIND_OBJECT else 'off'}; --no-find-object: they find the grasp point)")
+                         f"{'on' if RECORDING_FIND_OBJECT else 'off'}; --no-find-object: they find the grasp point)")
     tr.add_argument("--arm-reference", action=argparse.BooleanOptionalAction, default=None,
                     help="with --calibrated: find the arm's tool in the top image and correct the camera's "
                          "calibration by how far off it appears, at each episode's first frame (default "
-                         f"{'on' if DATASET_ARM_REFERENCE else 'off'})")
+                         f"{'on' if RECORDING_ARM_REFERENCE else 'off'})")
     tr.add_argument("--test-shift-px", type=int, default=None,
                     help="with --calibrated: at run time the top image is also read moved by this many pixels each "
-                         f"way and the nine readings averaged (default {DATASET_TEST_SHIFT_PX}; 0: read once)")
+                         f"way and the nine readings averaged (default {RECORDING_TEST_SHIFT_PX}; 0: read once)")
     tr.add_argument("--heatmap-weight", type=float, default=None,
                     help=f"weight of the keypoint targets' loss (default {RENDER_HEATMAP_WEIGHT} on renders, "
-                         f"{DATASET_HEATMAP_WEIGHT} with --calibrated)")
+                         f"{RECORDING_HEATMAP_WEIGHT} with --calibrated)")
     tr.set_defaults(func=cmd_train)
     at = s.add_parser("attach", help="make a perception part of a policy told the layout: one checkpoint on pixels",
                       description="Writes a copy of a SmolMem checkpoint trained with --policy.use_environment_state"
@@ -131,8 +133,7 @@ def cmd_attach(args) -> int:
 
 
 def cmd_train(args) -> int:
-    from smolmem.perception.model import at_image_size
-    from smolmem.perception.train import PerceptionTrainSpec, train_layout_perception
+    from smolmem.perception.train import PerceptionTrainSpec, recording_spec, train_layout_perception
     from smolmem.sim.tasks import TASKS
 
     if args.task not in TASKS:
@@ -149,28 +150,21 @@ def cmd_train(args) -> int:
     if args.locate_px is not None and args.locate_px != 0 and not 8 <= args.locate_px <= args.image_size // 2:
         raise SmolMemError(f"--locate-px must be 0 (off) or 8 to {args.image_size // 2} pixels (got {args.locate_px})")
     _check_test_shift(args.test_shift_px)
-    spec = PerceptionTrainSpec(output_dir=args.output, task=args.task, robot=args.robot.lower(), seed=args.seed,
-                               layouts=args.layouts, val_layouts=args.val_layouts, steps=args.steps,
-                               batch_size=args.batch_size, lr=args.lr, cameras=args.cameras.split(","),
-                               image_size=args.image_size, eval_every=max(1, min(250, args.steps)),
-                               dataset_root=args.dataset_root, dataset_repo_id=args.repo_id,
-                               calibrated_cameras=args.calibrated, frames_per_episode=args.frames_per_episode,
-                               shift_px=(at_image_size(DATASET_SHIFT_PX, args.image_size) if args.shift_px is None
-                                         else args.shift_px)
-                               if calibrated else 0,
-                               relocate=(DATASET_RELOCATE if args.relocate is None else args.relocate)
-                               if calibrated else 0.0,
-                               find_object=(DATASET_FIND_OBJECT if args.find_object is None else args.find_object)
-                               and calibrated,
-                               arm_reference=(DATASET_ARM_REFERENCE if args.arm_reference is None
-                                              else args.arm_reference) and calibrated,
-                               locate_px=(at_image_size(DATASET_LOCATE_PX, args.image_size) if args.locate_px is None
-                                          else args.locate_px)
-                               if calibrated else 0,
-                               test_shift_px=(DATASET_TEST_SHIFT_PX if args.test_shift_px is None
-                                              else args.test_shift_px) if calibrated else 0,
-                               heatmap_weight=args.heatmap_weight if args.heatmap_weight is not None else
-                               DATASET_HEATMAP_WEIGHT if calibrated else RENDER_HEATMAP_WEIGHT)
+    common = {"task": args.task, "seed": args.seed, "steps": args.steps, "batch_size": args.batch_size, "lr": args.lr,
+                  "cameras": args.cameras.split(","), "eval_every": max(1, min(250, args.steps))}
+    if args.dataset_root is None:
+        spec = PerceptionTrainSpec(output_dir=args.output, robot=args.robot.lower(), layouts=args.layouts,
+                                   val_layouts=args.val_layouts, image_size=args.image_size,
+                                   heatmap_weight=RENDER_HEATMAP_WEIGHT if args.heatmap_weight is None
+                                   else args.heatmap_weight, **common)
+    else:
+        tuned = {"shift_px": args.shift_px, "relocate": args.relocate, "find_object": args.find_object,
+                     "arm_reference": args.arm_reference, "locate_px": args.locate_px,
+                     "test_shift_px": args.test_shift_px} if calibrated else {}
+        spec = recording_spec(args.output, args.dataset_root, repo_id=args.repo_id, robot=args.robot.lower(),
+                              image_size=args.image_size, calibrated=calibrated,
+                              frames_per_episode=args.frames_per_episode, heatmap_weight=args.heatmap_weight,
+                              **tuned, **common)
     report = train_layout_perception(spec)
     print(f"{'held-out RMS':<22}{'object x / y (cm)':>20}{'yaw (deg)':>11}{'goal x / y (cm)':>18}")
     for name in ("held_out", "training_fit", "predicting_the_mean"):

@@ -2,7 +2,8 @@
 
 ```
 <output>/demo_state.json            finished stages (resume)     dataset/ dataset_pick_place/   recordings
-<output>/train/<run>/ + <run>.log   lerobot-train runs and logs  perception/model/              layout perception
+<output>/train/<run>/ + <run>.log   lerobot-train runs and logs  dataset_pick_place_labelled/   kinematic labels
+<output>/seeing/                    PickPlace's one checkpoint   perception/model/              layout perception
 <output>/eval/<variant>/<task>/     smolmem eval outputs         prefix_cache/                  shared, then removed
 <output>/results.json report.md rollouts.mp4 plots/             the report
 ```
@@ -33,7 +34,11 @@ class RunLayout:
 
     @property
     def dataset_pick_place(self) -> Path:
-        return self.root / "dataset_pick_place"  # labelled with the first frame's layout (environment_state)
+        return self.root / "dataset_pick_place"  # what lerobot-record writes: cameras, joints, actions, tasks
+
+    @property
+    def dataset_labelled(self) -> Path:
+        return self.root / "dataset_pick_place_labelled"  # + where the gripper closed and opened (environment_state)
 
     @property
     def perception(self) -> Path:
@@ -47,8 +52,12 @@ class RunLayout:
     def prefix_cache(self) -> Path:
         return self.root / "prefix_cache"  # removed once every variant is trained
 
+    @property
+    def seeing_checkpoint(self) -> Path:
+        return self.root / "seeing"  # the `seeing` policy with its perception inside: one checkpoint on pixels
+
     def run(self, name: str) -> Path:
-        """A lerobot-train output folder (a variant, `perceived` or the world model)."""
+        """A lerobot-train output folder (a variant, `seeing` or the world model)."""
         return self.root / "train" / name
 
     def train_log(self, name: str) -> Path:

@@ -1,10 +1,12 @@
 """The main job: record SO-101 twin demonstrations, train SmolMem with and without memory, evaluate, report.
 
 CueRecall is learned from the images by the memory-on and memory-off policies. PickPlace runs on pixels by the
-route that works on this machine (`perceived`): a PickPlace-only policy that reads the layout (where the named
-cube and the goal are), and a small perception, trained on the twin's renders, that tells it the layout from
-the first frame's cameras and instruction (notes/results-history.md). Without it, the two policies learn PickPlace
-from the images beside CueRecall and get 0% on it.
+route a real arm's recording allows (`seeing`): its own demonstrations recorded with only what lerobot-record
+writes, labelled with where the gripper closed and opened (the arm's forward kinematics), a small perception
+learnt from those frames and labels, and a PickPlace-only policy told the labels, joined in one checkpoint that
+plain `lerobot-eval` runs (recipes/pixels_from_recording.sh is the same route). Nothing the simulator knows is
+used in training or evaluation. Without it, the two policies learn PickPlace from the images beside CueRecall
+and get 0% on it.
 
 Every stage writes its outputs under one folder and is marked done in `demo_state.json` only when it
 finished, so re-running the same command continues where it stopped: recording resumes its dataset,
@@ -22,18 +24,19 @@ from dataclasses import asdict
 from pathlib import Path
 
 from smolmem.demo.layout import WORLD_MODEL, RunLayout, eval_stage, train_stage
-from smolmem.demo.plan import PERCEIVED, VARIANTS, DemoPlan
+from smolmem.demo.plan import SEEING, VARIANTS, DemoPlan
 from smolmem.demo.recording import BackgroundRecording
 from smolmem.errors import SmolMemError
 from smolmem.paths import preflight_folder, write_atomic
-from smolmem.schema import LAYOUT, task_id
+from smolmem.schema import task_id
 from smolmem.training.policy_args import policy_args, train_args
 from smolmem.training.presets import preset_args
 
 logger = logging.getLogger(__name__)
 
 REPO_ID = "smolmem/demo_so101"
-PERCEIVED_REPO_ID = "smolmem/demo_so101_pick_place"
+PICK_PLACE_REPO_ID = "smolmem/demo_so101_pick_place"
+LABELLED_REPO_ID = f"{PICK_PLACE_REPO_ID}_kinematic"
 EVAL_SEED = 100_000  # held out: demonstrations use seeds 0, 1, 2, ...
 MIN_FREE_MB = 5_000  # datasets, checkpoints and videos, plus ~3 GB of encoded prefixes shared by the variants
 
@@ -95,66 +98,93 @@ class Demo:
         self._mark("record", {"root": str(root), "episodes": ds.meta.total_episodes, "frames": ds.meta.total_frames,
                               "seconds": bar.format_dict["elapsed"]})
 
-    def start_recording_perceived(self) -> BackgroundRecording | None:
+    def start_recording_pick_place(self) -> BackgroundRecording | None:
         """The PickPlace dataset in a second process, beside the CueRecall recording and the first training (one
-        recording keeps only ~1.2 of the two cores busy); `finish_recording` waits for it."""
+        recording keeps only ~1.2 of the two cores busy); `finish_recording` waits for it. It holds what
+        lerobot-record writes on a real arm: cameras, joints, actions, task strings."""
         from smolmem.sim.record import RecordConfig
 
-        if not self.plan.perceived or self.done("record_perceived"):
+        if not self.plan.seeing or self.done("record_pick_place"):
             return None
         root = self.layout.dataset_pick_place
-        cfg = RecordConfig(repo_id=PERCEIVED_REPO_ID, root=root, task="PickPlace", episodes=self.plan.perceived_episodes,
-                           environment_state=LAYOUT, resume=(root / "meta" / "info.json").is_file())
-        return BackgroundRecording(cfg, "1/4 recording PickPlace told the layout")
+        cfg = RecordConfig(repo_id=PICK_PLACE_REPO_ID, root=root, task="PickPlace", episodes=self.plan.seeing_episodes,
+                           resume=(root / "meta" / "info.json").is_file())
+        return BackgroundRecording(cfg, "1/4 recording PickPlace")
 
     def finish_recording(self, other: BackgroundRecording | None) -> None:
         if other is not None:
             other.wait()
-            self._mark("record_perceived", {"root": str(other.root), **other.totals(), "seconds": other.seconds})
+            self._mark("record_pick_place", {"root": str(other.root), **other.totals(), "seconds": other.seconds})
+
+    def label(self) -> None:
+        """A copy of the PickPlace recording labelled with where the gripper closed on the cube and opened over
+        the goal, by forward kinematics of the recorded joints."""
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        from smolmem.perception.kinematic import write_kinematic_dataset
+
+        if self.done("label"):
+            return
+        out = self.layout.dataset_labelled
+        start = time.perf_counter()
+        if not (out / "meta" / "info.json").is_file():  # written whole or not at all
+            self.say("3/4 labelling the PickPlace recording with where the gripper closed and opened")
+            source = LeRobotDataset(PICK_PLACE_REPO_ID, root=self.layout.dataset_pick_place)
+            write_kinematic_dataset(source, out, "so101", repo_id=LABELLED_REPO_ID)
+        self._mark("label", {"root": str(out), "seconds": time.perf_counter() - start})
 
     def train_perception(self) -> Path:
-        """The layout perception: a small CNN trained on the twin's rendered first frames, labelled by the sim."""
-        from smolmem.perception.train import PerceptionTrainSpec, train_layout_perception
+        """The layout perception: a small CNN learnt from the labelled recording's frames, the top camera calibrated."""
+        from smolmem.perception.train import recording_spec, train_layout_perception
 
         folder = self.layout.perception
         if not self.done("perception"):
             p = self.plan
-            self.say(f"3/4 training the layout perception: {p.perception_layouts} rendered layouts, "
-                     f"{p.perception_steps} steps (about {p.estimate_s()['perception'] / 60:.0f} min)")
+            self.say(f"3/4 training the layout perception on the recording: {p.perception_steps} steps "
+                     f"(about {p.estimate_s()['perception'] / 60:.0f} min)")
             shutil.rmtree(folder, ignore_errors=True)  # an interrupted run starts again (it is a few minutes)
-            spec = PerceptionTrainSpec(output_dir=folder, task="PickPlace", layouts=p.perception_layouts,
-                                       val_layouts=max(8, min(200, p.perception_layouts // 20)),
-                                       steps=p.perception_steps, batch_size=p.perception_batch_size,
-                                       eval_every=max(1, p.perception_steps))
+            spec = recording_spec(folder, self.layout.dataset_labelled, repo_id=LABELLED_REPO_ID,
+                                  steps=p.perception_steps, batch_size=p.perception_batch_size,
+                                  eval_every=max(1, p.perception_steps))
             report = train_layout_perception(spec)
             self._mark("perception", {"seconds": report["render_s"] + report["train_s"], "steps": spec.steps,
-                                      "layouts": spec.layouts, "held_out": report["held_out"],
+                                      "training_frames": report["training_frames"],
+                                      "held_out_episodes": report["held_out_layouts"], "held_out": report["held_out"],
                                       "model": str(self.layout.perception_model)})
         return self.layout.perception_model
 
-    def train_perceived(self) -> None:
-        """A PickPlace-only policy that reads the layout as one more token (memory off; whole chunks executed)."""
+    def train_seeing(self) -> None:
+        """A PickPlace-only policy told the kinematic layout as one more token (memory off; whole chunks executed)."""
         from smolmem.training.lerobot_runs import run_lerobot_train
 
-        stage = train_stage(PERCEIVED)
+        stage = train_stage(SEEING)
         if self.done(stage):
             return
         p = self.plan
-        run = self.layout.run(PERCEIVED)
-        steps = p.perceived_steps
+        run = self.layout.run(SEEING)
+        steps = p.seeing_steps
         start = time.perf_counter()
-        args = [*self._train_args(steps, PERCEIVED_REPO_ID, self.layout.dataset_pick_place),
+        args = [*self._train_args(steps, LABELLED_REPO_ID, self.layout.dataset_labelled),
                 *policy_args(use_memory=False, use_world_model=False, use_environment_state=True, spatial_keypoints=8,
                              # the whole 50-action chunk: it grasps more often than 25 (notes/results-history.md)
-                             n_action_steps=50, environment_state_ignore=list(p.perceived_ignore),
-                             prefix_cache_every=p.perceived_prefix_every),
-                *train_args(batch_size=p.perceived_batch_size)]
-        checkpoint = run_lerobot_train(args, run, log=self.layout.train_log(PERCEIVED),
-                                       progress=self._bar(f"3/4 training {PERCEIVED} (PickPlace told the layout)", steps),
+                             n_action_steps=50, environment_state_ignore=list(p.seeing_ignore),
+                             prefix_cache_every=p.seeing_prefix_every, weight_average_decay=p.seeing_weight_average),
+                *train_args(batch_size=p.seeing_batch_size)]
+        checkpoint = run_lerobot_train(args, run, log=self.layout.train_log(SEEING),
+                                       progress=self._bar(f"3/4 training {SEEING} (PickPlace told the labels)", steps),
                                        note=lambda text: self._active.set_postfix_str(text))
         self._close_bar()
-        self._mark(stage, {"seconds": time.perf_counter() - start, "steps": steps, "batch_size": p.perceived_batch_size,
+        self._mark(stage, {"seconds": time.perf_counter() - start, "steps": steps, "batch_size": p.seeing_batch_size,
                            "checkpoint": str(checkpoint)})
+
+    def attach(self, perception: Path) -> Path:
+        """The policy and its perception as one checkpoint: what `lerobot-eval --policy.path` runs on pixels."""
+        from smolmem.perception.attach import attach_to_checkpoint
+
+        out = self.layout.seeing_checkpoint
+        if not out.is_dir():  # written whole or not at all
+            attach_to_checkpoint(self.layout.checkpoint(SEEING), perception, out)
+        return out
 
     def _train_args(self, steps: int, repo_id: str = REPO_ID, dataset: Path | None = None) -> list[str]:
         return [f"--dataset.repo_id={repo_id}", f"--dataset.root={dataset or self.layout.dataset}",
@@ -203,7 +233,7 @@ class Demo:
         self._mark(stage, {"seconds": time.perf_counter() - start, "steps": p.steps, "batch_size": batch,
                            "checkpoint": str(checkpoint)})
 
-    def evaluate(self, variant: str, task: str, perception: Path | None = None) -> None:
+    def evaluate(self, variant: str, task: str) -> None:
         from tqdm import tqdm
 
         from smolmem.evaluate.rollouts import EvalSpec, evaluate
@@ -212,11 +242,10 @@ class Demo:
         if self.done(stage):
             return
         p = self.plan
-        spec = EvalSpec(policy_path=str(self.layout.checkpoint(variant)),
-                        task=task_id("so101", task), episodes=p.eval_episodes, start_seed=EVAL_SEED, workers=p.eval_workers,
-                        videos=p.videos, rerun=variant == "smolmem", label=variant,
-                        layout_perception=str(perception) if perception else None,
-                        output_dir=self.layout.eval_dir(variant, task))
+        policy = self.layout.seeing_checkpoint if variant == SEEING else self.layout.checkpoint(variant)
+        spec = EvalSpec(policy_path=str(policy), task=task_id("so101", task), episodes=p.eval_episodes,
+                        start_seed=EVAL_SEED, workers=p.eval_workers, videos=p.videos, rerun=variant == "smolmem",
+                        label=variant, output_dir=self.layout.eval_dir(variant, task))
         bar = tqdm(total=p.eval_episodes, desc=f"4/4 evaluating {variant} on {task}", unit="ep")
         info = evaluate(spec, lambda item: bar.update(1))
         bar.close()
@@ -251,7 +280,7 @@ class Demo:
         self.say(f"smolmem demo -> {self.out}  (estimated {sum(est.values()) / 60:.0f} min with the {self.plan.numeric_path} "
                  f"path, timed on a {self.plan.seconds.machine}: "
                  + ", ".join(f"{k} {v / 60:.1f}" for k, v in est.items()) + " min)")
-        recording = self.start_recording_perceived()
+        recording = self.start_recording_pick_place()
         try:
             self.record()
             world_model = self.train_world_model() if self.plan.world_model else None
@@ -263,12 +292,13 @@ class Demo:
             raise
         self.finish_recording(recording)
         shutil.rmtree(self.layout.prefix_cache, ignore_errors=True)
-        perception = None
-        if self.plan.perceived:
+        if self.plan.seeing:
+            self.label()
             perception = self.train_perception()
-            self.train_perceived()
+            self.train_seeing()
+            self.attach(perception)
         for variant, task in self.plan.runs():
-            self.evaluate(variant, task, perception if variant == PERCEIVED else None)
+            self.evaluate(variant, task)
         report = write_report(self.out, self.state, self.plan)
         self.say(f"report: {report}")
         return report

@@ -15,7 +15,7 @@ from pathlib import Path
 from smolmem.errors import SmolMemError
 from smolmem.numerics import BF16, CpuReport, choose_path
 
-PERCEIVED = "perceived"  # the variant name of the PickPlace policy that reads the perceived layout
+SEEING = "seeing"  # the variant name of the PickPlace checkpoint that sees the layout itself
 # each variant's SmolMemConfig settings (the demo's controls differ in these alone)
 VARIANTS: dict[str, dict[str, object]] = {"smolmem": {"use_memory": True},
                                           "memory_off": {"use_memory": False, "keep_streams": True}}
@@ -38,9 +38,10 @@ class StageSeconds:
     prefill_per_frame: float
     prefix_share_per_frame: float  # writing the encoded prefixes, or reading them back
     step: dict[str, float]  # per variant
-    perceived_step: float  # batch 32, memory off, one frame a sample
-    perception_render_per_layout: float
-    perception_step: float  # batch 32, with the yaw window
+    seeing_step: float  # batch 32, memory off, one frame a sample, weights averaged
+    label_per_episode: float  # forward kinematics of the joints, and writing the labelled copy
+    perception_read_per_episode: float  # decoding the frames before the grasp
+    perception_step: float  # batch 32, calibrated: shifted, relocated, the object found again, the arm's tool
     world_model_step: float
     world_model_slowdown: float
     eval_per_episode: dict[str, float]  # per worker
@@ -51,15 +52,18 @@ class StageSeconds:
 BF16_SECONDS = StageSeconds(
     machine="2-core Intel Xeon with AMX (bf16)", record_per_episode={"CueRecall": 1.2, "PickPlace": 1.6},
     record_beside_another=1.3, record_beside_training=0.4, train_start=20, prefill_per_frame=0.013,
-    prefix_share_per_frame=0.0012, step={"smolmem": 0.37, "memory_off": 0.17}, perceived_step=0.20,
-    perception_render_per_layout=0.0053, perception_step=0.135, world_model_step=0.45, world_model_slowdown=1.6,
+    prefix_share_per_frame=0.0012, step={"smolmem": 0.37, "memory_off": 0.17}, seeing_step=0.20,
+    label_per_episode=0.08, perception_read_per_episode=0.6, perception_step=0.09, world_model_step=0.45,
+    world_model_slowdown=1.6,
     eval_per_episode={"CueRecall": 1.6, "PickPlace": 1.8}, overhead=20)
 # benchmarks/results/demo_default_fp32_avx2.json (the world model's step is the bf16 one scaled by the policy steps'
-# ratio: not measured on this kind of machine)
+# ratio: not measured on this kind of machine); the PickPlace route's labelling, perception and policy from the
+# recipe's runs (benchmarks/results/pick_place_from_recording.json). On the Xeon those three are the fp32 ones
+# scaled by the rendered perception's step ratio: not measured there
 FP32_SECONDS = replace(
     BF16_SECONDS, machine="2-core AMD EPYC, AVX2 only (fp32)", record_per_episode={"CueRecall": 2.0, "PickPlace": 2.4},
-    prefill_per_frame=0.033, step={"smolmem": 1.3, "memory_off": 0.53}, perceived_step=0.51,
-    perception_render_per_layout=0.015, perception_step=0.21, world_model_step=1.6,
+    prefill_per_frame=0.033, step={"smolmem": 1.3, "memory_off": 0.53}, seeing_step=0.53,
+    label_per_episode=0.12, perception_read_per_episode=0.9, perception_step=0.14, world_model_step=1.6,
     eval_per_episode={"CueRecall": 2.7, "PickPlace": 2.8})
 SECONDS = {BF16: BF16_SECONDS, "float32": FP32_SECONDS}
 
@@ -74,7 +78,7 @@ class DemoPlan:
 
     output: Path
     # The tasks the memory-on and memory-off policies train and are evaluated on. PickPlace joins them only
-    # without `perceived`: from the images alone it stays at 0% in every run (notes/results-history.md).
+    # without `seeing`: from the images alone it stays at 0% in every run (notes/results-history.md).
     tasks: tuple[str, ...] = ("CueRecall",)
     # CueRecall gets three times PickPlace's demonstrations, recorded cue-cycled: each layout once per spot
     # (25 layouts x K=3 cues), so that only the cue tells the target. With 30 layouts drawn at random the
@@ -100,18 +104,18 @@ class DemoPlan:
     # part of what a resumed run must match (a demo may continue on another machine).
     numeric_path: str = BF16
     variants: list[str] = field(default_factory=lambda: list(VARIANTS))
-    # PickPlace on pixels (the `perceived` variant): its own layout-labelled PickPlace demonstrations, a policy
-    # told the layout (the cube's position and yaw, the goal's position), and the perception that sees it.
-    # `perceived_ignore` holds told values at their mean (the yaw, for a perception that cannot see it).
-    perceived: bool = True
-    perceived_episodes: int = 100
-    perceived_steps: int = 1600
-    perceived_batch_size: int = 32
-    perceived_ignore: list[str] = field(default_factory=list)
-    perceived_prefix_every: int = 2  # the prefill encodes every other frame; the one between reuses it (33 ms)
-    perception_layouts: int = 4000
-    # 1000 steps: 0.73 cm and 4.8 deg, the policy 76/100 on pixels; 1400 gave 0.62 cm, 4.9 deg and 78/100 but
-    # took the demo to 25:22 in a slow hour (notes/results-history.md)
+    # PickPlace on pixels (the `seeing` variant), trained on nothing a real arm's recording lacks: its own
+    # demonstrations (cameras, joints, actions, task strings) labelled with where the gripper closed and opened
+    # (forward kinematics of the joints), a perception learnt from those frames and labels, a policy told the
+    # labels, both in one checkpoint (the route of recipes/pixels_from_recording.sh, with its settings).
+    # `seeing_ignore` holds told values at their mean (the grasp height: the same for every cube).
+    seeing: bool = True
+    seeing_episodes: int = 200  # 100: 58/100 on the validation block, against 78/100 (docs/results.md)
+    seeing_steps: int = 1600
+    seeing_batch_size: int = 32
+    seeing_ignore: list[str] = field(default_factory=lambda: ["object.z"])
+    seeing_prefix_every: int = 2  # the prefill encodes every other frame; the one between reuses it
+    seeing_weight_average: float = 0.995  # four training seeds: 77-83/100 averaged against 61-85/100 plain
     perception_steps: int = 1000
     perception_batch_size: int = 32
 
@@ -134,43 +138,42 @@ class DemoPlan:
         evals = sum(s.eval_per_episode[t] * self.eval_episodes for t in self.tasks) * len(self.variants)
         wm = s.world_model_step * self.world_model_steps if self.world_model else 0.0
         factor = s.world_model_slowdown if self.world_model else 1.0
-        perceived = {}
-        if self.perceived:
-            n = self.perceived_episodes
+        seeing = {}
+        if self.seeing:
+            n = self.seeing_episodes
             # the CueRecall recording is slowed by the PickPlace one beside it; what the PickPlace one still
             # has to do after it, it does beside the first training run, which it slows by less
             record *= s.record_beside_another
             rest = s.record_per_episode["PickPlace"] * s.record_beside_another * n - record
             record += s.record_beside_training * max(0.0, rest)
-            perceived = {"perception": s.perception_render_per_layout * self.perception_layouts
-                         + s.perception_step * self.perception_steps,
-                         f"train {PERCEIVED}": s.train_start + s.prefill_per_frame * FRAMES_PER_EPISODE["PickPlace"] * n
-                         / self.perceived_prefix_every + s.perceived_step * self.perceived_steps}
+            seeing = {"label": s.label_per_episode * n,
+                      "perception": s.perception_read_per_episode * n + s.perception_step * self.perception_steps,
+                      f"train {SEEING}": s.train_start + s.prefill_per_frame * FRAMES_PER_EPISODE["PickPlace"] * n
+                      / self.seeing_prefix_every + s.seeing_step * self.seeing_steps}
             evals += s.eval_per_episode["PickPlace"] * self.eval_episodes
         return {"record": record, "world_model": wm, **{f"train {v}": s * factor for v, s in train.items()},
-                **perceived, "evaluate": evals / max(1, self.eval_workers), "overhead": s.overhead}
+                **seeing, "evaluate": evals / max(1, self.eval_workers), "overhead": s.overhead}
 
     def runs(self) -> list[tuple[str, str]]:
         """(variant, task) of every evaluation, in the report's order."""
         pairs = [(v, t) for v in self.variants for t in self.tasks]
-        return pairs + ([(PERCEIVED, "PickPlace")] if self.perceived else [])
+        return pairs + ([(SEEING, "PickPlace")] if self.seeing else [])
 
 
 def plan_for(output: Path, budget_minutes: float | None = None, quick: bool = False,
-             world_model: bool = False, perceived: bool = True, cpu: CpuReport | None = None) -> DemoPlan:
+             world_model: bool = False, seeing: bool = True, cpu: CpuReport | None = None) -> DemoPlan:
     """The default plan, a few-minute smoke run (`quick`), or one scaled to a budget with the time model of
-    `cpu` (this machine by default). Without `perceived`, PickPlace is learned from images by the memory-on and
+    `cpu` (this machine by default). Without `seeing`, PickPlace is learned from images by the memory-on and
     memory-off policies, beside CueRecall."""
-    tasks = ("CueRecall",) if perceived else ("CueRecall", "PickPlace")
+    tasks = ("CueRecall",) if seeing else ("CueRecall", "PickPlace")
     path = choose_path(cpu).dtype
     if quick:
         return DemoPlan(output=output, tasks=tasks, episodes={"CueRecall": 3, "PickPlace": 1}, steps=8,
                         world_model=world_model, world_model_steps=4, batch_size=2, eval_episodes=2, eval_workers=2,
-                        quick=True, perceived_episodes=2, perceived_steps=4, perceived_batch_size=4,
-                        perception_layouts=24, perception_steps=3, perception_batch_size=8, perceived=perceived,
-                        numeric_path=path)
-    plan = DemoPlan(output=output, tasks=tasks, world_model=world_model, perceived=perceived, numeric_path=path,
-                    steps=DemoPlan.steps if perceived else 1300)  # images-only: CueRecall shares the steps
+                        quick=True, seeing_episodes=3, seeing_steps=4, seeing_batch_size=4, perception_steps=3,
+                        perception_batch_size=8, seeing=seeing, numeric_path=path)
+    plan = DemoPlan(output=output, tasks=tasks, world_model=world_model, seeing=seeing, numeric_path=path,
+                    steps=DemoPlan.steps if seeing else 1300)  # images-only: CueRecall shares the steps
     if budget_minutes is None:
         return plan
     if budget_minutes < 5:
@@ -181,14 +184,11 @@ def plan_for(output: Path, budget_minutes: float | None = None, quick: bool = Fa
     layouts = max(4, min(100, round(25 * scale ** 0.5)))
     plan.episodes = {"CueRecall": 3 * layouts, "PickPlace": layouts}
     plan.eval_episodes = max(10, min(100, round(30 * scale ** 0.5)))
-    plan.perceived_episodes = max(10, min(250, round(plan.perceived_episodes * scale ** 0.5)))
-    plan.perceived_steps = max(100, round(plan.perceived_steps * scale))
-    plan.perception_layouts = max(500, min(8000, round(plan.perception_layouts * scale)))
+    plan.seeing_episodes = max(20, min(400, round(plan.seeing_episodes * scale ** 0.5)))
+    plan.seeing_steps = max(100, round(plan.seeing_steps * scale))
     plan.perception_steps = max(100, round(plan.perception_steps * scale))
     s = plan.seconds
     per_step = sum(s.step[v] for v in plan.variants) * (s.world_model_slowdown if world_model else 1.0)
     fixed = sum(plan.estimate_s().values()) - per_step * plan.steps  # everything but the training steps
     plan.steps = max(50, int((budget_minutes * 60 - fixed) / per_step))
     return plan
-
-

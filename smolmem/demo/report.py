@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 from smolmem.demo.layout import TRAIN_PREFIX, WORLD_MODEL, RunLayout, eval_of
+from smolmem.demo.plan import SEEING
 from smolmem.evaluate.plots import plot_losses, plot_success
 from smolmem.numerics import choose_path
 from smolmem.paths import write_atomic
@@ -20,7 +21,7 @@ def hardware() -> str:
 
 
 def trained(stages: dict) -> dict[str, dict]:
-    """Each finished training run's record, by run name (a variant, `perceived` or the world model)."""
+    """Each finished training run's record, by run name (a variant, `seeing` or the world model)."""
     return {k.removeprefix(TRAIN_PREFIX): v for k, v in stages.items() if k.startswith(TRAIN_PREFIX) or k == WORLD_MODEL}
 
 
@@ -48,7 +49,7 @@ def collect_results(out: Path, state: dict, curves: dict[str, list[tuple[int, fl
         curve = curves.get(variant)
         info["final_loss"] = curve[-1][1] if curve else None
     return {"rows": rows, "training": training, "record": stages.get("record", {}),
-            "record_perceived": stages.get("record_perceived"), "perception": perception, "hardware": hardware(),
+            "record_pick_place": stages.get("record_pick_place"), "perception": perception, "hardware": hardware(),
             "chance": {"CueRecall": 1 / CUE_SPOTS}}
 
 
@@ -59,12 +60,12 @@ def goals(results: dict) -> list[dict]:
         return None if row is None else row["pc_success"]
 
     chance = 100 * results["chance"]["CueRecall"]
-    # PickPlace's goal is the demo's: met by the policy that reads the perceived layout when it ran
-    pick = "perceived" if pc("PickPlace", "perceived") is not None else "smolmem"
+    # PickPlace's goal (issue 24's): met by the checkpoint that sees the layout itself when it ran
+    pick = SEEING if pc("PickPlace", SEEING) is not None else "smolmem"
     checks = [("CueRecall, memory on", pc("CueRecall", "smolmem"), ">= 80%", lambda v: v >= 80),
               ("CueRecall, memory off", pc("CueRecall", "memory_off"), f"<= {chance + 15:.0f}% (chance + 15)",
                lambda v: v <= chance + 15),
-              (f"PickPlace, {pick}", pc("PickPlace", pick), ">= 70%", lambda v: v >= 70)]
+              (f"PickPlace, {pick}", pc("PickPlace", pick), ">= 80%", lambda v: v >= 80)]
     return [{"what": w, "measured": v, "goal": g, "met": None if v is None else bool(ok(v))} for w, v, g, ok in checks]
 
 
@@ -89,8 +90,8 @@ def demonstrations(plan) -> str:
         n = plan.episodes[task]
         cycled = f" ({n // CUE_SPOTS} layouts × {CUE_SPOTS} cues)" if task == "CueRecall" and plan.cue_cycle else ""
         parts.append(f"{n} {task}{cycled}")
-    if plan.perceived:
-        parts.append(f"{plan.perceived_episodes} PickPlace told the layout")
+    if plan.seeing:
+        parts.append(f"{plan.seeing_episodes} PickPlace")
     return " + ".join(parts) + " demonstrations"
 
 
@@ -113,7 +114,7 @@ def write_report(out: Path, state: dict, plan) -> Path:
     lines = ["# smolmem demo report", "",
              f"Hardware: {results['hardware']}. Plan: {demonstrations(plan)}, "
              f"{plan.steps} training steps per memory variant (batch {plan.batch_size}, memory groups of "
-             f"{plan.group_size})" + (f", {plan.perceived_steps} for `perceived`" if plan.perceived else "") + ", "
+             f"{plan.group_size})" + (f", {plan.seeing_steps} for `{SEEING}`" if plan.seeing else "") + ", "
              f"{plan.eval_episodes} evaluation episodes per task on held-out seeds"
              + (" — **quick smoke run, numbers mean nothing**" if plan.quick else "") + ".", "",
              "## Success on held-out seeds", "",
@@ -124,14 +125,17 @@ def write_report(out: Path, state: dict, plan) -> Path:
                      f"{r['ci95'][0]:.1f}–{r['ci95'][1]:.1f} | {gate} |")
     lines += ["", f"Chance on CueRecall (K = {CUE_SPOTS}) is {100 / CUE_SPOTS:.1f}%."]
     if results.get("perception"):
-        err = results["perception"]["held_out"]
-        lines += ["", "`perceived`: a PickPlace-only policy (memory off) told the layout, which it reads from the "
-                  "layout perception: a small CNN that sees the first frame's cameras and instruction, trained on "
-                  f"{results['perception']['layouts']} rendered layouts. Its held-out error: the named cube "
-                  f"{err['object_xy_cm']:.2f} cm, the goal {err['goal_xy_cm']:.2f} cm (RMS, in the table plane), "
-                  f"the cube's yaw {err['object_yaw_deg']:.1f}°."
-                  + (f" The policy ignores the told {', '.join(plan.perceived_ignore)} and reads it from the images."
-                     if plan.perceived_ignore else "")]
+        info = results["perception"]
+        err = info["held_out"]
+        lines += ["", f"`{SEEING}`: one checkpoint on pixels, learnt from the PickPlace recording alone (what "
+                  "lerobot-record writes on a real arm). Each demonstration is labelled with where the gripper closed "
+                  "on the cube and opened over the goal (forward kinematics of its joints); a PickPlace-only policy "
+                  "(memory off) is told those labels, and a small CNN inside the same checkpoint reads them from the "
+                  f"first frame's cameras and instruction. The CNN's error on {info.get('held_out_episodes')} held-out "
+                  f"episodes' labels: the cube {err['object_xy_cm']:.2f} cm, the goal {err['goal_xy_cm']:.2f} cm "
+                  f"(RMS, in the table plane), the cube's yaw {err['object_yaw_deg']:.1f}°. Run it alone: "
+                  f"`lerobot-eval --policy.path={layout.seeing_checkpoint} --env.type=smolmem "
+                  "--env.task=SO101PickPlace-v0`."]
     lines += ["", "## Goals", "",
               "| what | measured | goal | met |", "|---|---|---|---|"]
     for g in results["goals"]:
@@ -147,10 +151,12 @@ def write_report(out: Path, state: dict, plan) -> Path:
     lines += ["", "## Files", "",
               f"- dataset (LeRobotDataset v3): `{layout.dataset}` — {rec.get('episodes')} episodes, "
               f"{rec.get('frames')} frames",
-              *([f"- PickPlace dataset told the layout (`observation.environment_state`): "
-                 f"`{layout.dataset_pick_place}` — {results['record_perceived'].get('episodes')} episodes"]
-                if results.get("record_perceived") else []),
-              *([f"- layout perception: `{results['perception']['model']}` (load with `LayoutPerception.load`)"]
+              *([f"- PickPlace dataset: `{layout.dataset_pick_place}` — "
+                 f"{results['record_pick_place'].get('episodes')} episodes; labelled with where the gripper closed and "
+                 f"opened (`observation.environment_state`): `{layout.dataset_labelled}`"]
+                if results.get("record_pick_place") else []),
+              *([f"- layout perception: `{results['perception']['model']}` (load with `LayoutPerception.load`); "
+                 f"PickPlace's one checkpoint, the policy with it inside: `{layout.seeing_checkpoint}`"]
                 if results.get("perception") else []),
               *[f"- checkpoint `{v}`: `{info['checkpoint']}` (load with `SmolMemPolicy.from_pretrained`)"
                 for v, info in results["training"].items() if "checkpoint" in info],

@@ -7,6 +7,13 @@ arm's own kinematics (`kinematic.py`: what a real arm's dataset holds); `attach.
 checkpoint (`smolmem perception label | train | attach`).
 """
 
-from smolmem.perception.model import LayoutPerception, LayoutPerceptionConfig
-
 __all__ = ["LayoutPerception", "LayoutPerceptionConfig"]
+
+
+def __getattr__(name: str):
+    # imported on first use: the CLI reads this package's settings (`tuned.py`) without loading torch
+    if name in __all__:
+        from smolmem.perception import model
+
+        return getattr(model, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

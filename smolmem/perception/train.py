@@ -30,6 +30,17 @@ from smolmem.perception.model import (
     shift_image,
     words,
 )
+from smolmem.perception.tuned import (
+    RECORDING_ARM_REFERENCE,
+    RECORDING_FIND_OBJECT,
+    RECORDING_FRAMES_PER_EPISODE,
+    RECORDING_HEATMAP_WEIGHT,
+    RECORDING_LOCATE_PX,
+    RECORDING_RELOCATE,
+    RECORDING_SHIFT_PX,
+    RECORDING_TEST_SHIFT_PX,
+    RENDER_HEATMAP_WEIGHT,
+)
 from smolmem.schema import OBJECT_Z, task_id
 
 logger = logging.getLogger(__name__)
@@ -106,6 +117,27 @@ class PerceptionTrainSpec:
     @property
     def from_recording(self) -> bool:
         return bool(self.dataset_repo_id or self.dataset_root)
+
+
+def recording_spec(output_dir: Path, dataset_root: Path, repo_id: str | None = None, robot: str = "so101",
+                   image_size: int = 128, calibrated: bool = True, **overrides) -> PerceptionTrainSpec:
+    """A perception learnt from a recording labelled by `smolmem perception label`, with the settings chosen for
+    it: with `calibrated` cameras (the twin's rig) the shift, relocation, object-finding, arm-reference and
+    test-time-shift settings above; without, the regression alone. `overrides` that are not None replace
+    any field."""
+    settings = {"dataset_root": Path(dataset_root), "dataset_repo_id": repo_id, "robot": robot, "image_size": image_size,
+                    "calibrated_cameras": calibrated, "frames_per_episode": RECORDING_FRAMES_PER_EPISODE,
+                    "heatmap_weight": RECORDING_HEATMAP_WEIGHT if calibrated else RENDER_HEATMAP_WEIGHT}
+    if calibrated:
+        settings.update(shift_px=at_image_size(RECORDING_SHIFT_PX, image_size), relocate=RECORDING_RELOCATE,
+                        find_object=RECORDING_FIND_OBJECT, arm_reference=RECORDING_ARM_REFERENCE,
+                        locate_px=at_image_size(RECORDING_LOCATE_PX, image_size),
+                        test_shift_px=RECORDING_TEST_SHIFT_PX)
+    unknown = set(overrides) - set(PerceptionTrainSpec.__dataclass_fields__)
+    if unknown:
+        raise TypeError(f"PerceptionTrainSpec has no field(s) {sorted(unknown)}")
+    settings.update({k: v for k, v in overrides.items() if v is not None})
+    return PerceptionTrainSpec(output_dir=Path(output_dir), **settings)
 
 
 def heatmap_loss(maps: dict[str, torch.Tensor], points: dict[str, torch.Tensor], sigma: float) -> torch.Tensor:
@@ -257,6 +289,7 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
         "predicting_the_mean": position_error_cm(mean_state, val.states),
         "curve": curve,
         "render_s": render_s, "train_s": train_s, "step_s": train_s / spec.steps,
+        "training_frames": len(train), "held_out_layouts": len(val),
         "parameters": sum(p.numel() for p in model.parameters()),
         "model": str(out / "model"),
     }
