@@ -21,7 +21,8 @@ def add_parser(sub) -> None:
                    help="output folder (default outputs/demo/<date>; an existing demo folder is resumed)")
     p.add_argument("--quick", action="store_true", help="a few-minute smoke run (tiny data and training)")
     p.add_argument("--budget-minutes", type=float, default=None,
-                   help="scale data, training and evaluation to about this many minutes (default plan: ~25)")
+                   help="scale data, training and evaluation to about this many minutes (the default plan prints its "
+                        "estimate for this CPU first)")
     p.add_argument("--steps", type=int, default=None,
                    help="training steps of the memory-on and memory-off policies, keeping the default data "
                         "(default 800, or 1300 with --no-seeing; notes/results-history.md has other step counts)")

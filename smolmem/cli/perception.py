@@ -150,8 +150,8 @@ def cmd_train(args) -> int:
     if args.locate_px is not None and args.locate_px != 0 and not 8 <= args.locate_px <= args.image_size // 2:
         raise SmolMemError(f"--locate-px must be 0 (off) or 8 to {args.image_size // 2} pixels (got {args.locate_px})")
     _check_test_shift(args.test_shift_px)
-    common = {"task": args.task, "seed": args.seed, "steps": args.steps, "batch_size": args.batch_size, "lr": args.lr,
-                  "cameras": args.cameras.split(","), "eval_every": max(1, min(250, args.steps))}
+    common = {"task": args.task, "seed": args.seed, "steps": args.steps, "batch_size": args.batch_size,
+              "lr": args.lr, "cameras": args.cameras.split(","), "eval_every": max(1, min(250, args.steps))}
     if args.dataset_root is None:
         spec = PerceptionTrainSpec(output_dir=args.output, robot=args.robot.lower(), layouts=args.layouts,
                                    val_layouts=args.val_layouts, image_size=args.image_size,
@@ -159,8 +159,8 @@ def cmd_train(args) -> int:
                                    else args.heatmap_weight, **common)
     else:
         tuned = {"shift_px": args.shift_px, "relocate": args.relocate, "find_object": args.find_object,
-                     "arm_reference": args.arm_reference, "locate_px": args.locate_px,
-                     "test_shift_px": args.test_shift_px} if calibrated else {}
+                 "arm_reference": args.arm_reference, "locate_px": args.locate_px,
+                 "test_shift_px": args.test_shift_px} if calibrated else {}
         spec = recording_spec(args.output, args.dataset_root, repo_id=args.repo_id, robot=args.robot.lower(),
                               image_size=args.image_size, calibrated=calibrated,
                               frames_per_episode=args.frames_per_episode, heatmap_weight=args.heatmap_weight,

@@ -91,12 +91,13 @@ class Demo:
         bar = tqdm(total=total, desc="1/4 recording " + "+".join(self.plan.tasks), unit="ep")
         cfg = RecordConfig(repo_id=REPO_ID, root=root, task=self.plan.record_task(), episodes=total,
                            cue_cycle=self.plan.cue_cycle, resume=(root / "meta" / "info.json").is_file())
+        start = time.perf_counter()  # not the bar's clock: TQDM_DISABLE=1 stops it
         try:
             ds = record_dataset(cfg, progress=lambda done, _t, _k: bar.update(done - bar.n))
         finally:
             bar.close()
         self._mark("record", {"root": str(root), "episodes": ds.meta.total_episodes, "frames": ds.meta.total_frames,
-                              "seconds": bar.format_dict["elapsed"]})
+                              "seconds": time.perf_counter() - start})
 
     def start_recording_pick_place(self) -> BackgroundRecording | None:
         """The PickPlace dataset in a second process, beside the CueRecall recording and the first training (one

@@ -125,9 +125,10 @@ def recording_spec(output_dir: Path, dataset_root: Path, repo_id: str | None = N
     it: with `calibrated` cameras (the twin's rig) the shift, relocation, object-finding, arm-reference and
     test-time-shift settings above; without, the regression alone. `overrides` that are not None replace
     any field."""
-    settings = {"dataset_root": Path(dataset_root), "dataset_repo_id": repo_id, "robot": robot, "image_size": image_size,
-                    "calibrated_cameras": calibrated, "frames_per_episode": RECORDING_FRAMES_PER_EPISODE,
-                    "heatmap_weight": RECORDING_HEATMAP_WEIGHT if calibrated else RENDER_HEATMAP_WEIGHT}
+    settings = {"dataset_root": Path(dataset_root), "dataset_repo_id": repo_id, "robot": robot,
+                "image_size": image_size, "calibrated_cameras": calibrated,
+                "frames_per_episode": RECORDING_FRAMES_PER_EPISODE,
+                "heatmap_weight": RECORDING_HEATMAP_WEIGHT if calibrated else RENDER_HEATMAP_WEIGHT}
     if calibrated:
         settings.update(shift_px=at_image_size(RECORDING_SHIFT_PX, image_size), relocate=RECORDING_RELOCATE,
                         find_object=RECORDING_FIND_OBJECT, arm_reference=RECORDING_ARM_REFERENCE,
