@@ -7,17 +7,7 @@ import argparse
 from pathlib import Path
 
 from smolmem.errors import SmolMemError
-from smolmem.perception.tuned import (
-    RECORDING_ARM_REFERENCE,
-    RECORDING_FIND_OBJECT,
-    RECORDING_FRAMES_PER_EPISODE,
-    RECORDING_HEATMAP_WEIGHT,
-    RECORDING_LOCATE_PX,
-    RECORDING_RELOCATE,
-    RECORDING_SHIFT_PX,
-    RECORDING_TEST_SHIFT_PX,
-    RENDER_HEATMAP_WEIGHT,
-)
+from smolmem.perception import tuned
 
 
 def add_parser(sub) -> None:
@@ -58,33 +48,33 @@ def add_parser(sub) -> None:
                     help="with --dataset-root: the cameras' poses are known (the twin's rig), so the keypoints are "
                          "taught where the grasp and release points appear and the top camera places them by "
                          "geometry")
-    tr.add_argument("--frames-per-episode", type=int, default=RECORDING_FRAMES_PER_EPISODE,
-                    help=f"with --dataset-root: frames read before each grasp (default {RECORDING_FRAMES_PER_EPISODE}, "
+    tr.add_argument("--frames-per-episode", type=int, default=tuned.RECORDING_FRAMES_PER_EPISODE,
+                    help=f"with --dataset-root: frames read before each grasp (default {tuned.RECORDING_FRAMES_PER_EPISODE}, "
                          "every 4th)")
     tr.add_argument("--shift-px", type=int, default=None,
-                    help=f"with --calibrated: shift augmentation of the top image, in pixels (default {RECORDING_SHIFT_PX} "
-                         "at 128 px, scaled with --image-size)")
+                    help="with --calibrated: shift augmentation of the top image, in pixels (default "
+                         f"{tuned.RECORDING_SHIFT_PX} at 128 px, scaled with --image-size)")
     tr.add_argument("--relocate", type=float, default=None,
                     help="with --calibrated: share of top images whose object is moved to another spot of the "
-                         f"table, its label with it (default {RECORDING_RELOCATE}; 0: off)")
+                         f"table, its label with it (default {tuned.RECORDING_RELOCATE}; 0: off)")
     tr.add_argument("--locate-px", type=int, default=None,
                     help="with --calibrated: side in pixels of the full-resolution window the object is found again "
-                         f"in before its ray is cast (default {RECORDING_LOCATE_PX} at 128 px, scaled with "
+                         f"in before its ray is cast (default {tuned.RECORDING_LOCATE_PX} at 128 px, scaled with "
                          "--image-size; 0: the coarse peak alone)")
     tr.add_argument("--find-object", action=argparse.BooleanOptionalAction, default=None,
                     help="with --calibrated: the keypoints find the object itself, where it sat between the open "
                          "jaws, and the grasp point is placed from it (default "
-                         f"{'on' if RECORDING_FIND_OBJECT else 'off'}; --no-find-object: they find the grasp point)")
+                         f"{'on' if tuned.RECORDING_FIND_OBJECT else 'off'}; --no-find-object: they find the grasp point)")
     tr.add_argument("--arm-reference", action=argparse.BooleanOptionalAction, default=None,
                     help="with --calibrated: find the arm's tool in the top image and correct the camera's "
                          "calibration by how far off it appears, at each episode's first frame (default "
-                         f"{'on' if RECORDING_ARM_REFERENCE else 'off'})")
+                         f"{'on' if tuned.RECORDING_ARM_REFERENCE else 'off'})")
     tr.add_argument("--test-shift-px", type=int, default=None,
                     help="with --calibrated: at run time the top image is also read moved by this many pixels each "
-                         f"way and the nine readings averaged (default {RECORDING_TEST_SHIFT_PX}; 0: read once)")
+                         f"way and the nine readings averaged (default {tuned.RECORDING_TEST_SHIFT_PX}; 0: read once)")
     tr.add_argument("--heatmap-weight", type=float, default=None,
-                    help=f"weight of the keypoint targets' loss (default {RENDER_HEATMAP_WEIGHT} on renders, "
-                         f"{RECORDING_HEATMAP_WEIGHT} with --calibrated)")
+                    help=f"weight of the keypoint targets' loss (default {tuned.RENDER_HEATMAP_WEIGHT} on renders, "
+                         f"{tuned.RECORDING_HEATMAP_WEIGHT} with --calibrated)")
     tr.set_defaults(func=cmd_train)
     at = s.add_parser("attach", help="make a perception part of a policy told the layout: one checkpoint on pixels",
                       description="Writes a copy of a SmolMem checkpoint trained with --policy.use_environment_state"
@@ -155,16 +145,16 @@ def cmd_train(args) -> int:
     if args.dataset_root is None:
         spec = PerceptionTrainSpec(output_dir=args.output, robot=args.robot.lower(), layouts=args.layouts,
                                    val_layouts=args.val_layouts, image_size=args.image_size,
-                                   heatmap_weight=RENDER_HEATMAP_WEIGHT if args.heatmap_weight is None
+                                   heatmap_weight=tuned.RENDER_HEATMAP_WEIGHT if args.heatmap_weight is None
                                    else args.heatmap_weight, **common)
     else:
-        tuned = {"shift_px": args.shift_px, "relocate": args.relocate, "find_object": args.find_object,
-                 "arm_reference": args.arm_reference, "locate_px": args.locate_px,
-                 "test_shift_px": args.test_shift_px} if calibrated else {}
+        chosen = {"shift_px": args.shift_px, "relocate": args.relocate, "find_object": args.find_object,
+                  "arm_reference": args.arm_reference, "locate_px": args.locate_px,
+                  "test_shift_px": args.test_shift_px} if calibrated else {}
         spec = recording_spec(args.output, args.dataset_root, repo_id=args.repo_id, robot=args.robot.lower(),
                               image_size=args.image_size, calibrated=calibrated,
                               frames_per_episode=args.frames_per_episode, heatmap_weight=args.heatmap_weight,
-                              **tuned, **common)
+                              **chosen, **common)
     report = train_layout_perception(spec)
     print(f"{'held-out RMS':<22}{'object x / y (cm)':>20}{'yaw (deg)':>11}{'goal x / y (cm)':>18}")
     for name in ("held_out", "training_fit", "predicting_the_mean"):

@@ -15,6 +15,7 @@ from tqdm import tqdm
 
 from smolmem.errors import SmolMemError
 from smolmem.paths import write_atomic
+from smolmem.perception import tuned
 from smolmem.perception.data import LayoutFrames, dataset_frames, render_layouts
 from smolmem.perception.model import (
     PAD,
@@ -29,17 +30,6 @@ from smolmem.perception.model import (
     position_error_cm,
     shift_image,
     words,
-)
-from smolmem.perception.tuned import (
-    RECORDING_ARM_REFERENCE,
-    RECORDING_FIND_OBJECT,
-    RECORDING_FRAMES_PER_EPISODE,
-    RECORDING_HEATMAP_WEIGHT,
-    RECORDING_LOCATE_PX,
-    RECORDING_RELOCATE,
-    RECORDING_SHIFT_PX,
-    RECORDING_TEST_SHIFT_PX,
-    RENDER_HEATMAP_WEIGHT,
 )
 from smolmem.schema import OBJECT_Z, task_id
 
@@ -127,13 +117,13 @@ def recording_spec(output_dir: Path, dataset_root: Path, repo_id: str | None = N
     any field."""
     settings = {"dataset_root": Path(dataset_root), "dataset_repo_id": repo_id, "robot": robot,
                 "image_size": image_size, "calibrated_cameras": calibrated,
-                "frames_per_episode": RECORDING_FRAMES_PER_EPISODE,
-                "heatmap_weight": RECORDING_HEATMAP_WEIGHT if calibrated else RENDER_HEATMAP_WEIGHT}
+                "frames_per_episode": tuned.RECORDING_FRAMES_PER_EPISODE,
+                "heatmap_weight": tuned.RECORDING_HEATMAP_WEIGHT if calibrated else tuned.RENDER_HEATMAP_WEIGHT}
     if calibrated:
-        settings.update(shift_px=at_image_size(RECORDING_SHIFT_PX, image_size), relocate=RECORDING_RELOCATE,
-                        find_object=RECORDING_FIND_OBJECT, arm_reference=RECORDING_ARM_REFERENCE,
-                        locate_px=at_image_size(RECORDING_LOCATE_PX, image_size),
-                        test_shift_px=RECORDING_TEST_SHIFT_PX)
+        settings.update(shift_px=at_image_size(tuned.RECORDING_SHIFT_PX, image_size), relocate=tuned.RECORDING_RELOCATE,
+                        find_object=tuned.RECORDING_FIND_OBJECT, arm_reference=tuned.RECORDING_ARM_REFERENCE,
+                        locate_px=at_image_size(tuned.RECORDING_LOCATE_PX, image_size),
+                        test_shift_px=tuned.RECORDING_TEST_SHIFT_PX)
     unknown = set(overrides) - set(PerceptionTrainSpec.__dataclass_fields__)
     if unknown:
         raise TypeError(f"PerceptionTrainSpec has no field(s) {sorted(unknown)}")

@@ -129,8 +129,6 @@ def test_budget_scales_the_plans_time_model_not_a_run():
     assert longer.steps > default.steps and longer.eval_episodes >= default.eval_episodes
     assert longer.seeing_steps > default.seeing_steps and longer.perception_steps > default.perception_steps
     assert longer.seeing_episodes > default.seeing_episodes
-    # issue 23's limit is 25 minutes; PickPlace's route from the recording alone costs a few more (not met yet)
-    assert sum(default.estimate_s().values()) <= 30 * 60
     for minutes in (15, 40):
         plan = plan_for(Path("x"), budget_minutes=minutes, cpu=AMX_XEON)
         assert abs(sum(plan.estimate_s().values()) - minutes * 60) <= 60
@@ -141,6 +139,16 @@ def test_budget_scales_the_plans_time_model_not_a_run():
     assert images.record_task() == "CueRecall:3,PickPlace:1" and default.record_task() == "CueRecall:1"
     with pytest.raises(SmolMemError, match="too short"):
         plan_for(Path("x"), budget_minutes=2, cpu=AMX_XEON)
+
+
+@pytest.mark.xfail(strict=True, reason="issue 23: with PickPlace from its recording alone the default plan's "
+                   "estimate on the Xeon is ~28 min, over the 25-minute limit; strict, so it fails once the plan fits")
+def test_the_default_plan_fits_25_minutes_on_a_bf16_machine():
+    from cpu_reports import AMX_XEON
+
+    from smolmem.demo.plan import plan_for
+
+    assert sum(plan_for(Path("x"), cpu=AMX_XEON).estimate_s().values()) <= 25 * 60  # the issue's limit
 
 
 def test_plan_on_a_faked_avx2_machine_uses_its_fp32_time_model():
