@@ -87,7 +87,7 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     path = choose_path()
     rows = matmul_rows(args.min_seconds) + attention_rows(args.min_seconds)
-    print(f"{path.cpu.model}, {path.cpu.cores} cores, {path.cpu.isa}; torch {torch.__version__}, "
+    print(f"{path.cpu.name}, {path.cpu.cores} cores, {path.cpu.isa}; torch {torch.__version__}, "
           f"{torch.get_num_threads()} threads")
     print(f"{'op':<10} {'shape':<26} {'dtype':<13} {'ms':>8} {'GFLOP/s':>9} {'vs fp32':>8}")
     for r in rows:

@@ -50,7 +50,7 @@ def cmd_info(args) -> int:
     print(f"smolmem {smolmem.__version__}  lerobot {lerobot.__version__}  mujoco {mujoco.__version__}  "
           f"torch {torch.__version__}")
     path = choose_path()
-    print(f"CPU: {path.cpu.model}, {path.cpu.cores} cores, {path.cpu.arch}; instruction sets: "
+    print(f"CPU: {path.cpu.name}, {path.cpu.cores} cores, {path.cpu.arch}; instruction sets: "
           f"{' '.join(path.cpu.flags) or 'none of note'}; PyTorch runs at {path.cpu.isa}")
     print(f"numeric path: {path.dtype} ({path.reason})")
     print("gymnasium envs:")

@@ -48,18 +48,19 @@ class StageSeconds:
     overhead: float  # report, plots, video concatenation
 
 
-# the Xeon's default demo runs in benchmarks/results/ (demo_default_*.json)
+# The Xeon's default demo runs in benchmarks/results/ (demo_default_*.json). PickPlace's labelling, perception and
+# `seeing` policy from the demo's run on an AMD EPYC Zen 5 with AVX-512 BF16 (demo_default_seeing_bf16_avx512.json:
+# 24.9 min there); `seeing_step` is fitted so that the stage takes its 6.8 minutes with the Xeon's prefill constant
 BF16_SECONDS = StageSeconds(
-    machine="2-core Intel Xeon with AMX (bf16)", record_per_episode={"CueRecall": 1.2, "PickPlace": 1.6},
+    machine="2-core Intel Xeon with AMX or AMD EPYC Zen 5 (bf16)", record_per_episode={"CueRecall": 1.2, "PickPlace": 1.6},
     record_beside_another=1.3, record_beside_training=0.4, train_start=20, prefill_per_frame=0.013,
-    prefix_share_per_frame=0.0012, step={"smolmem": 0.37, "memory_off": 0.17}, seeing_step=0.20,
-    label_per_episode=0.03, perception_read_per_episode=0.6, perception_step=0.09, world_model_step=0.45,
+    prefix_share_per_frame=0.0012, step={"smolmem": 0.37, "memory_off": 0.17}, seeing_step=0.13,
+    label_per_episode=0.01, perception_read_per_episode=0.034, perception_step=0.093, world_model_step=0.45,
     world_model_slowdown=1.6,
     eval_per_episode={"CueRecall": 1.6, "PickPlace": 1.8}, overhead=20)
 # benchmarks/results/demo_default_fp32_avx2.json (the world model's step is the bf16 one scaled by the policy steps'
 # ratio: not measured on this kind of machine); PickPlace's labelling, perception and policy from the demo's run
-# with them (demo_default_seeing_fp32_avx2.json, a Zen 2: 65.6 min against 66.6 estimated). On the Xeon those
-# three are the fp32 ones scaled by the rendered perception's step ratio: not measured there
+# with them (demo_default_seeing_fp32_avx2.json, a Zen 2: 65.6 min against 66.6 estimated)
 FP32_SECONDS = replace(
     BF16_SECONDS, machine="2-core AMD EPYC, AVX2 only (fp32)", record_per_episode={"CueRecall": 2.0, "PickPlace": 2.4},
     prefill_per_frame=0.033, step={"smolmem": 1.3, "memory_off": 0.53}, seeing_step=0.53,

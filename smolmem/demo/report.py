@@ -17,7 +17,7 @@ CUE_SPOTS = 3  # CueRecall's default K: chance is 1/K
 
 def hardware() -> str:
     path = choose_path()
-    return f"{path.cpu.model}, {path.cpu.cores} cores ({path.cpu.isa}), {path.dtype} numeric path, no GPU used"
+    return f"{path.cpu.name}, {path.cpu.cores} cores ({path.cpu.isa}), {path.dtype} numeric path, no GPU used"
 
 
 def trained(stages: dict) -> dict[str, dict]:

@@ -85,7 +85,7 @@ def _cpu(data: dict) -> str:
         info = data.get(key)
         if isinstance(info, dict) and isinstance(info.get("cpu"), dict):
             cpu = info["cpu"]
-            return f"{cpu.get('model', '?')}, {cpu.get('isa') or cpu.get('torch_capability', '?')}, " \
+            return f"{cpu.get('name') or cpu.get('model', '?')}, {cpu.get('isa') or cpu.get('torch_capability', '?')}, " \
                    f"{info.get('numeric_path', 'fp32' if not cpu.get('native_bf16') else 'bf16')}"
     hardware = data.get("hardware")
     return hardware.split(",")[0].replace("(R)", "") if isinstance(hardware, str) else "not recorded"

@@ -1,8 +1,8 @@
 """What this CPU computes natively, and the numeric path smolmem takes on it (bf16 or fp32).
 
-bf16 matrix products are fast only where the processor has them in hardware: x86 with AVX-512 BF16 or AMX,
-ARM with FEAT_BF16. Elsewhere (AMD Zen 2/3, most Intel laptops, older Xeons) PyTorch emulates them, and a
-bf16 matmul runs tens of times slower than fp32 (`benchmarks/cpu_numerics.py` measures it). So smolmem uses
+bf16 matrix products are fast only where the processor has them in hardware: x86 with AVX-512 BF16 (AMD Zen 4 and 5,
+some Xeons) or AMX, ARM with FEAT_BF16. Elsewhere (AMD Zen 2/3, most Intel laptops, older Xeons) PyTorch emulates
+them, and a bf16 matmul runs tens of times slower than fp32 (`benchmarks/cpu_numerics.py` measures it). So smolmem uses
 bf16 (training autocast, inference weights) only where it is native and fp32 elsewhere; a user who asks for
 bf16 on a CPU without it gets it, with one warning that says the cost and the fix.
 
@@ -45,6 +45,9 @@ class CpuReport:
     flags: tuple[str, ...]
     torch_capability: str  # torch.backends.cpu.get_cpu_capability(): AVX2, AVX512, NEON, SVE256, DEFAULT
     held_to: str | None = None  # e.g. "ONEDNN_MAX_CPU_ISA=AVX2"
+    # x86 "cpu family" and "model": a virtual machine's model name may be only "AMD EPYC", and these tell
+    # its generation (family 23 is Zen 2, 25 Zen 3/4, 26 Zen 5)
+    family: str = ""
 
     @property
     def native_bf16(self) -> bool:
@@ -54,6 +57,11 @@ class CpuReport:
         return any(f in self.flags for f in wanted)
 
     @property
+    def name(self) -> str:
+        """The model name with its x86 family and model where known: "AMD EPYC (family 26, model 2)"."""
+        return f"{self.model} ({self.family})" if self.family else self.model
+
+    @property
     def isa(self) -> str:
         """A short line for tables: the capability PyTorch runs at and the bf16 units present."""
         extra = [f for f in ("avx512_bf16", "amx_bf16", "bf16") if f in self.flags]
@@ -61,7 +69,7 @@ class CpuReport:
         return f"{self.torch_capability}" + (f" + {' + '.join(extra)}" if extra else "") + held
 
     def to_dict(self) -> dict:
-        return {**asdict(self), "native_bf16": self.native_bf16, "isa": self.isa}
+        return {**asdict(self), "name": self.name, "native_bf16": self.native_bf16, "isa": self.isa}
 
 
 @dataclass(frozen=True)
@@ -80,12 +88,9 @@ class NumericPath:
         return {"dtype": self.dtype, "reason": self.reason, "cpu": self.cpu.to_dict()}
 
 
-def _cpuinfo() -> tuple[str, set[str]]:
-    model, flags = "", set()
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return model, flags
+def parse_cpuinfo(text: str) -> tuple[str, set[str], str]:
+    """(model name, flags, "family F, model M" or "") from the text of /proc/cpuinfo (its first processor)."""
+    model, flags, numbers = "", set(), {}
     for line in text.splitlines():
         key, _, value = line.partition(":")
         key = key.strip().lower()
@@ -93,7 +98,17 @@ def _cpuinfo() -> tuple[str, set[str]]:
             model = value.strip()
         elif key in ("flags", "features") and not flags:
             flags = set(value.split())
-    return model, flags
+        elif key in ("cpu family", "model") and key not in numbers:
+            numbers[key] = value.strip()
+    family = f"family {numbers['cpu family']}, model {numbers.get('model', '?')}" if "cpu family" in numbers else ""
+    return model, flags, family
+
+
+def _cpuinfo() -> tuple[str, set[str], str]:
+    try:
+        return parse_cpuinfo(Path("/proc/cpuinfo").read_text())
+    except OSError:
+        return "", set(), ""
 
 
 def _held_to() -> str | None:
@@ -109,7 +124,7 @@ def detect_cpu() -> CpuReport:
     """This machine's report (read once per process)."""
     import torch
 
-    model, flags = _cpuinfo()
+    model, flags, family = _cpuinfo()
     try:  # PyTorch's own view, where /proc/cpuinfo lacks the flags (macOS, some containers)
         if torch._C._cpu._is_avx512_bf16_supported():
             flags.add("avx512_bf16")
@@ -123,7 +138,7 @@ def detect_cpu() -> CpuReport:
         capability = "unknown"
     return CpuReport(model=model or platform.processor() or platform.machine(), arch=platform.machine().lower(),
                      cores=os.cpu_count() or 1, flags=tuple(f for f in SHOWN if f in flags),
-                     torch_capability=capability, held_to=_held_to())
+                     torch_capability=capability, held_to=_held_to(), family=family)
 
 
 def choose_path(cpu: CpuReport | None = None) -> NumericPath:
@@ -153,7 +168,7 @@ def warn_slow_bf16(what: str, cpu: CpuReport | None = None) -> bool:
     if cpu.native_bf16 or what in _warned:
         return False
     _warned.add(what)
-    logger.warning(f"{what} on {cpu.model} ({cpu.isa}), which has no native bf16: PyTorch emulates it, many "
+    logger.warning(f"{what} on {cpu.name} ({cpu.isa}), which has no native bf16: PyTorch emulates it, many "
                    "times slower than float32 (benchmarks/cpu_numerics.py measures it here). Leave it out: the "
                    "nano-cpu preset and --policy.inference_dtype=auto choose float32 on this CPU")
     return True

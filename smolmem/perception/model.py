@@ -52,6 +52,9 @@ class LayoutPerceptionConfig:
     # camera -> side in pixels of the window, around where keypoint 0 (the named object) is, from which the
     # yaw is read at full resolution; {} reads it from the keypoints alone, as models saved before the window existed do
     yaw_crops: dict[str, int] = field(default_factory=lambda: dict(YAW_CROPS))
+    # the window reader's last map is pooled to yaw_pool x yaw_pool cells: 2 kept too little of which way a 4-pixel
+    # cube is turned, and on one seed in three its yaw stayed at the mean (models saved before the field: 2)
+    yaw_pool: int = 4
     vocab: list[str] = field(default_factory=lambda: [PAD, UNK])
     target_mean: list[float] = field(default_factory=lambda: [0.0] * len(TARGET_NAMES))
     target_std: list[float] = field(default_factory=lambda: [1.0] * len(TARGET_NAMES))
@@ -200,13 +203,13 @@ class CropReader(nn.Module):
     the stems' 4x-downsampled features keep where a 4-pixel cube is but not which way it is turned (with them
     alone the yaw came out as its mean, 26 deg RMS; from a 16-pixel window of the top camera, ~4 deg)."""
 
-    def __init__(self, size: int, image_size: int, dim: int = 64):
+    def __init__(self, size: int, image_size: int, dim: int = 64, pool: int = 4):
         super().__init__()
         self.size, self.scale, self.dim = size, size / image_size, dim
         self.net = nn.Sequential(
             nn.Conv2d(3, 32, 3, padding=1), nn.ReLU(), nn.Conv2d(32, 32, 3, stride=2, padding=1), nn.ReLU(),
-            nn.Conv2d(32, 64, 3, stride=2, padding=1), nn.ReLU(), nn.AdaptiveAvgPool2d(2), nn.Flatten(),
-            nn.Linear(256, dim), nn.ReLU())
+            nn.Conv2d(32, 64, 3, stride=2, padding=1), nn.ReLU(), nn.AdaptiveAvgPool2d(pool), nn.Flatten(),
+            nn.Linear(64 * pool * pool, dim), nn.ReLU())
 
     def forward(self, image: Tensor, centre: Tensor) -> Tensor:
         """image (B, 3, H, W), centre (B, 2) as (x, y) in [-1, 1] -> (B, dim)."""
@@ -265,7 +268,7 @@ class LayoutPerception(nn.Module):
         if unknown:
             raise SmolMemError(f"the yaw is read from camera(s) {unknown}, which the perception does not see "
                                f"(its cameras: {c.cameras})")
-        self.crops = nn.ModuleDict({cam: CropReader(px, c.image_size) for cam, px in c.yaw_crops.items()})
+        self.crops = nn.ModuleDict({cam: CropReader(px, c.image_size, pool=c.yaw_pool) for cam, px in c.yaw_crops.items()})
         if self.crops:
             width = sum(crop.dim + 2 for crop in self.crops.values())  # each window's features and its centre
             self.yaw_head = nn.Sequential(nn.Linear(width, 128), nn.ReLU(), nn.Linear(128, 2))
@@ -428,6 +431,7 @@ class LayoutPerception(nn.Module):
             raise SmolMemError(f"{cfg_path} is not a smolmem layout perception config")
         raw.pop("state_names", None)
         raw.setdefault("yaw_crops", {})  # saved before the yaw window existed
+        raw.setdefault("yaw_pool", 2)  # saved before the window's pooling was a setting
         try:
             model = cls(LayoutPerceptionConfig(**raw))
             model.load_state_dict(load_file(str(weights)))

@@ -36,6 +36,10 @@ from smolmem.schema import OBJECT_Z, task_id
 logger = logging.getLogger(__name__)
 
 
+# held-out yaw RMS above this share of the mean's: the window reader has not learnt the yaw (learnt: 0.15-0.45)
+YAW_LEARNT = 0.6
+
+
 @dataclass
 class PerceptionTrainSpec:
     """What `smolmem perception train` renders, trains and writes."""
@@ -285,6 +289,11 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
         "model": str(out / "model"),
     }
     write_atomic(out / "perception_report.json", json.dumps(report, indent=2))
+    held, mean = report["held_out"]["object_yaw_deg"], report["predicting_the_mean"]["object_yaw_deg"]
+    if model.crops and held > YAW_LEARNT * mean:
+        logger.warning("the cube's yaw was not learnt: %.0f deg RMS on the held-out episodes, against %.0f deg for "
+                       "its mean; a policy told it will grasp across the cube. Train again with another --seed or "
+                       "more --steps", held, mean)
     return report
 
 

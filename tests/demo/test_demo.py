@@ -141,9 +141,8 @@ def test_budget_scales_the_plans_time_model_not_a_run():
         plan_for(Path("x"), budget_minutes=2, cpu=AMX_XEON)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 23: with PickPlace from its recording alone the default plan's "
-                   "estimate on the Xeon is ~28 min, over the 25-minute limit; strict, so it fails once the plan fits")
 def test_the_default_plan_fits_25_minutes_on_a_bf16_machine():
+    """Measured once whole on a bf16 machine (an AMD EPYC Zen 5: 24.9 min, demo_default_seeing_bf16_avx512.json)."""
     from cpu_reports import AMX_XEON
 
     from smolmem.demo.plan import plan_for

@@ -7,12 +7,12 @@ import logging
 
 import pytest
 import torch
-from cpu_reports import AMX_XEON, ZEN3
+from cpu_reports import AMX_XEON, ZEN3, ZEN5
 from policy_batches import frame_batch, make_policy
 
 from smolmem.errors import SmolMemError
 from smolmem.numerics import cpu as numerics
-from smolmem.numerics.cpu import CpuReport, choose_path, detect_cpu, resolve_dtype, warn_slow_bf16
+from smolmem.numerics.cpu import CpuReport, choose_path, detect_cpu, parse_cpuinfo, resolve_dtype, warn_slow_bf16
 
 HELD_XEON = CpuReport(model=AMX_XEON.model, arch="x86_64", cores=2, flags=AMX_XEON.flags, torch_capability="AVX2",
                       held_to="ONEDNN_MAX_CPU_ISA=AVX2")
@@ -28,8 +28,8 @@ def _fresh_warnings():
     numerics._warned.clear()
 
 
-@pytest.mark.parametrize("cpu, dtype", [(AMX_XEON, "bfloat16"), (ARM_BF16, "bfloat16"), (ZEN3, "float32"),
-                                        (HELD_XEON, "float32"), (PI4, "float32")])
+@pytest.mark.parametrize("cpu, dtype", [(AMX_XEON, "bfloat16"), (ZEN5, "bfloat16"), (ARM_BF16, "bfloat16"),
+                                        (ZEN3, "float32"), (HELD_XEON, "float32"), (PI4, "float32")])
 def test_path_is_bf16_only_where_the_cpu_has_it(cpu, dtype):
     path = choose_path(cpu)
     assert path.dtype == dtype
@@ -46,6 +46,17 @@ def test_environment_holds_to_avx2_are_honoured(monkeypatch):
     monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "AVX512_CORE_AMX")
     monkeypatch.delenv("ATEN_CPU_CAPABILITY", raising=False)
     assert numerics._held_to() is None
+
+
+def test_cpuinfo_gives_the_model_its_flags_and_x86_generation():
+    text = ("processor\t: 0\nvendor_id\t: AuthenticAMD\ncpu family\t: 26\nmodel\t\t: 2\nmodel name\t: AMD EPYC\n"
+            "flags\t\t: fpu avx2 avx512f avx512_bf16\n\nprocessor\t: 1\ncpu family\t: 99\nmodel\t\t: 7\n")
+    model, flags, family = parse_cpuinfo(text)
+    assert (model, family) == ("AMD EPYC", "family 26, model 2")
+    assert {"avx2", "avx512_bf16"} <= flags
+    assert ZEN5.name == "AMD EPYC (family 26, model 2)" and ZEN3.name == ZEN3.model  # no family known: the name alone
+    arm = parse_cpuinfo("processor\t: 0\nFeatures\t: fp asimd bf16\nCPU part\t: 0xd40\n")
+    assert arm[2] == "" and "bf16" in arm[1]
 
 
 def test_this_machine_has_a_report():

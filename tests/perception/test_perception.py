@@ -2,6 +2,7 @@
 replaces the sim's layout in the twin (and in `smolmem eval`) when asked to."""
 
 import json
+import logging
 import re
 import subprocess
 import sys
@@ -136,17 +137,26 @@ def test_training_finds_the_goal_on_held_out_layouts(tmp_path):
 
 
 
-def test_the_yaw_window_reads_which_way_the_cube_is_turned(tmp_path):
+def test_the_yaw_window_reads_which_way_the_cube_is_turned(tmp_path, caplog):
     """The cube is ~4 px in the 128-pixel top camera: read from its own 16-pixel window, 400 steps get its yaw to
     10 deg RMS here (4.8 deg at the demo's 1000 steps on 4000 layouts), against the mean's 25. From the
     keypoints alone (`yaw_crops={}`) the same run gets 27 deg (docs/twins.md)."""
     torch.manual_seed(0)
-    report = train_layout_perception(PerceptionTrainSpec(output_dir=tmp_path, layouts=800, val_layouts=100,
-                                                         steps=400, batch_size=32, lr=3e-3, image_size=128,
-                                                         cameras=["top"], eval_every=400))
+    with caplog.at_level(logging.WARNING, logger="smolmem.perception.train"):
+        report = train_layout_perception(PerceptionTrainSpec(output_dir=tmp_path, layouts=800, val_layouts=100,
+                                                             steps=400, batch_size=32, lr=3e-3, image_size=128,
+                                                             cameras=["top"], eval_every=400))
     held, mean = report["held_out"], report["predicting_the_mean"]
     assert held["object_yaw_deg"] < 0.6 * mean["object_yaw_deg"], (held, mean)
+    assert "yaw was not learnt" not in caplog.text
     assert LayoutPerception.load(tmp_path / "model").config.yaw_crops == {"top": 16}
+
+
+def test_a_yaw_left_at_its_mean_is_reported_with_what_to_do(tmp_path, caplog):
+    with caplog.at_level(logging.WARNING, logger="smolmem.perception.train"):
+        train_layout_perception(PerceptionTrainSpec(output_dir=tmp_path, layouts=40, val_layouts=20, steps=2,
+                                                    batch_size=8, image_size=64, cameras=["top"], eval_every=2))
+    assert "yaw was not learnt" in caplog.text and "another --seed or more --steps" in caplog.text
 
 
 def test_the_window_sits_on_the_peak_not_where_the_spread_pulls_the_soft_argmax():
@@ -173,6 +183,23 @@ def test_a_perception_saved_without_a_yaw_window_still_loads(tmp_path):
     assert loaded.config.yaw_crops == {} and not loaded.crops
     with pytest.raises(SmolMemError, match="does not see"):
         LayoutPerception(LayoutPerceptionConfig(cameras=["top"], yaw_crops={"wrist": 48}))
+
+
+def test_a_perception_saved_before_the_window_pooling_was_a_setting_loads_as_it_was(tmp_path):
+    model = small_perception()
+    model.config.yaw_pool = 2
+    model = LayoutPerception(model.config)  # the window reader as it was built before: pooled to 2 x 2
+    frames = render_layouts("PickPlace", "so101", [3], ["top"], 64, progress=False)
+    before = model.predict({"top": frames.images["top"][0]}, frames.instructions[0])
+    model.save(tmp_path / "model")
+    config = tmp_path / "model" / "config.json"
+    raw = json.loads(config.read_text())
+    del raw["yaw_pool"]
+    config.write_text(json.dumps(raw))
+    loaded = LayoutPerception.load(tmp_path / "model")
+    assert loaded.config.yaw_pool == 2 and LayoutPerceptionConfig().yaw_pool == 4
+    np.testing.assert_allclose(loaded.predict({"top": frames.images["top"][0]}, frames.instructions[0]), before,
+                               atol=1e-6)
 
 
 def test_cli_reports_bad_arguments_in_one_line(tmp_path):
