@@ -14,6 +14,7 @@ from pathlib import Path
 import gymnasium as gym
 
 import smolmem.sim  # noqa: F401
+from smolmem.numerics.cpu import machine_record
 from smolmem.sim.experts import run_expert_episode
 
 
@@ -29,13 +30,13 @@ def main() -> None:
             t0 = time.perf_counter()
             failed = [s for s in range(args.episodes) if not run_expert_episode(env, seed=s)]
             env.close()
-            rows.append({"robot": robot, "task": task, "episodes": args.episodes,
+            rows.append({"robot": robot, "task": task, "episodes": args.episodes, "n": args.episodes,
                          "successes": args.episodes - len(failed), "failed_seeds": failed,
                          "seconds": round(time.perf_counter() - t0, 1)})
             r = rows[-1]
             print(f"{robot:6s} {task:10s} {r['successes']:4d}/{args.episodes}  ({r['seconds']} s)", flush=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"machine": platform.platform(), "rows": rows}, indent=2))
+    args.out.write_text(json.dumps({"machine": platform.platform(), "meta": machine_record(), "rows": rows}, indent=2))
     print(f"wrote {args.out}")
 
 

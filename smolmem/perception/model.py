@@ -85,6 +85,15 @@ class LayoutPerceptionConfig:
     # exactly: a policy's normaliser divides them by a standard deviation of ~1e-10, so any error would explode
     constant_state: list[float | None] = field(default_factory=lambda: [None] * len(ENVIRONMENT_STATE_NAMES))
 
+    @classmethod
+    def from_saved(cls, raw: dict) -> LayoutPerceptionConfig:
+        """The config a saved perception was built with (its config.json, or the settings a policy checkpoint keeps),
+        the fields it was saved before filled in as they were then."""
+        raw = {k: v for k, v in raw.items() if k not in ("type", "state_names")}
+        raw.setdefault("yaw_crops", {})  # saved before the yaw window existed
+        raw.setdefault("yaw_pool", 2)  # saved before the window's pooling was a setting
+        return cls(**raw)
+
     def fix_constants(self, state: np.ndarray) -> np.ndarray:
         for i, value in enumerate(self.constant_state):
             if value is not None:
@@ -429,11 +438,8 @@ class LayoutPerception(nn.Module):
         raw = json.loads(cfg_path.read_text())
         if raw.pop("type", None) != "smolmem_layout_perception":
             raise SmolMemError(f"{cfg_path} is not a smolmem layout perception config")
-        raw.pop("state_names", None)
-        raw.setdefault("yaw_crops", {})  # saved before the yaw window existed
-        raw.setdefault("yaw_pool", 2)  # saved before the window's pooling was a setting
         try:
-            model = cls(LayoutPerceptionConfig(**raw))
+            model = cls(LayoutPerceptionConfig.from_saved(raw))
             model.load_state_dict(load_file(str(weights)))
         except Exception as err:  # a truncated file, weights of another shape, an unknown config key
             raise SmolMemError(f"the layout perception at {folder} cannot be loaded ({type(err).__name__}: "

@@ -40,7 +40,7 @@ class PerceivedLayout(nn.Module):
     def __init__(self, settings: str, state_dim: int):
         super().__init__()
         try:
-            config = LayoutPerceptionConfig(**json.loads(settings))
+            config = LayoutPerceptionConfig.from_saved(json.loads(settings))
         except (TypeError, ValueError) as err:
             raise SmolMemError(f"the policy's layout_perception settings cannot be read ({err}); use the config.json "
                                "saved with the checkpoint") from err

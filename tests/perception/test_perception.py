@@ -200,6 +200,12 @@ def test_a_perception_saved_before_the_window_pooling_was_a_setting_loads_as_it_
     assert loaded.config.yaw_pool == 2 and LayoutPerceptionConfig().yaw_pool == 4
     np.testing.assert_allclose(loaded.predict({"top": frames.images["top"][0]}, frames.instructions[0]), before,
                                atol=1e-6)
+    # and as a policy checkpoint keeps it, inside its config (a `seeing` checkpoint attached before the setting)
+    from smolmem.policy.perceived_layout import PerceivedLayout, perception_settings
+
+    settings = json.loads(perception_settings(model))
+    del settings["yaw_pool"]
+    PerceivedLayout(json.dumps(settings), 6).perception.load_state_dict(model.state_dict())
 
 
 def test_cli_reports_bad_arguments_in_one_line(tmp_path):

@@ -64,3 +64,33 @@ def test_pick_place_expert_grasps_a_cube_it_locates_a_few_mm_and_degrees_off(rob
         wins += bool(info["is_success"])
     env.close()
     assert wins == 3, f"{robot}: grasped {wins}/3 with a {shift_mm} mm, 20 degree error"
+
+
+@pytest.mark.parametrize("seed", [3, 4])  # a pad, a bowl
+def test_a_cube_pushed_onto_the_goal_is_not_placed_one_lifted_onto_it_is(seed):
+    """Success needs the named cube lifted off the table first: the pad has no collision, so a push would land it."""
+    import numpy as np
+
+    from smolmem.sim.env import TwinEnv
+    from smolmem.sim.tasks.base import CUBE_HALF, set_free_pose
+
+    env = TwinEnv("PickPlace", image_size=64, cameras=("top",))
+    hold = env.joint_positions()  # the arm stays up at its start pose, far above the cube
+    for lifted in (False, True):
+        env.reset(seed=seed)
+        goal = env.episode.extras["target_xy"]
+        yaw = env.episode.extras["cube_yaw"]
+        if lifted:
+            set_free_pose(env.model, env.data, "cube_joint", [*env.episode.extras["cube_xy"], CUBE_HALF + 0.05], yaw)
+            env.step(hold)  # in the air above where it lay
+        # slid over the table onto the goal (the bowl's floor or the pad), at the height it rests at
+        set_free_pose(env.model, env.data, "cube_joint", [*goal, CUBE_HALF + (0.004 if lifted else 0.0)], yaw)
+        success = False
+        for _ in range(30):
+            _, _, terminated, _, info = env.step(hold)
+            success = success or info["is_success"]
+            if terminated:
+                break
+        assert success == lifted, f"lifted={lifted}: success={success}"
+        assert np.linalg.norm(env.data.xpos[env.task_spec.named_body][:2] - goal) < 0.03
+    env.close()

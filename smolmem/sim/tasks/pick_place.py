@@ -25,6 +25,11 @@ _PAD_TEMPLATES = ("put the {c} cube on the {t} target", "place the {c} block on 
                   "move the {c} cube onto the {t} target")
 
 
+# the named cube's centre this far above where it rests on the table: it was lifted, not pushed or tipped (a cube
+# tipped onto an edge rises ~0.5 cm)
+LIFTED = 0.015
+
+
 class PickPlace(Task):
     name = "PickPlace"
     max_steps = 220
@@ -78,6 +83,7 @@ class PickPlace(Task):
         self.named_body = self.distractor_body if named != cube_c else self.cube_body
         self.target_xy = np.asarray(target_xy)
         self.use_bowl = use_bowl
+        self.lifted = False
         return EpisodeState(instruction=instruction, extras={
             "cube_xy": np.asarray(cube_xy), "cube_yaw": float(cube_yaw), "target_xy": self.target_xy,
             "use_bowl": use_bowl,
@@ -88,10 +94,13 @@ class PickPlace(Task):
         return np.array([*body_state(data, self.named_body), *self.target_xy], dtype=np.float32)
 
     def evaluate(self, model, data, tcp) -> tuple[bool, bool]:
+        """Success: the named cube was lifted off the table, then put down on the goal and let go (pushed onto the
+        pad, which has no collision, it is not placed)."""
         body = self.named_body
         cube = data.xpos[body]
+        self.lifted = self.lifted or cube[2] > CUBE_HALF + LIFTED
         in_target = np.linalg.norm(cube[:2] - self.target_xy) < (0.035 if self.use_bowl else 0.03)
         resting = cube[2] < 0.03 and np.linalg.norm(data.cvel[body][3:]) < 0.05
         released = tcp[2] - cube[2] > 0.02  # the gripper has let go and moved up
         fell = cube[2] < -0.05
-        return bool(in_target and resting and released), bool(fell)
+        return bool(self.lifted and in_target and resting and released), bool(fell)
