@@ -108,5 +108,7 @@ def cmd_eval(args) -> int:
     plot_success([{"task": spec.task, "variant": Path(str(args.policy)).name, **s}], args.output / "success.png")
     print(f"{spec.task}: {s['successes']}/{s['n']} = {s['pc_success']:.1f}% "
           f"(95% CI {s['ci95'][0]:.1f}-{s['ci95'][1]:.1f}) in {info['eval_s']:.0f} s")
+    if s["failures"]:
+        print("failed: " + ", ".join(f"{n} {how}" for how, n in s["failures"].items()))
     print(f"results: {args.output / 'eval_info.json'}")
     return 0

@@ -42,7 +42,7 @@ def collect_results(out: Path, state: dict, curves: dict[str, list[tuple[int, fl
         variant, task = evaluated
         rows.append({"task": task, "variant": variant, "n": info["n"], "successes": info["successes"],
                      "pc_success": info["pc_success"], "ci95": info["ci95"], "mean_gate": info.get("mean_gate"),
-                     "eval_s": info["seconds"]})
+                     "failures": info.get("failures") or {}, "eval_s": info["seconds"]})
     training = trained(stages)
     perception = stages.get("perception")
     for variant, info in training.items():
@@ -123,6 +123,10 @@ def write_report(out: Path, state: dict, plan) -> Path:
         gate = "" if r["mean_gate"] is None else f"{r['mean_gate']:.2f}"
         lines.append(f"| {r['task']} | {r['variant']} | {r['successes']}/{r['n']} | {r['pc_success']:.1f} | "
                      f"{r['ci95'][0]:.1f}–{r['ci95'][1]:.1f} | {gate} |")
+    for r in results["rows"]:
+        if r["failures"]:
+            lines += ["", f"{r['task']}, {r['variant']}: the failed episodes "
+                      + ", ".join(f"{n} {how}" for how, n in r["failures"].items()) + "."]
     lines += ["", f"Chance on CueRecall (K = {CUE_SPOTS}) is {100 / CUE_SPOTS:.1f}%."]
     if results.get("perception"):
         info = results["perception"]

@@ -18,6 +18,7 @@ import multiprocessing as mp
 import os
 import queue as queue_mod
 import time
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -207,12 +208,20 @@ def _worker(spec: EvalSpec, seeds: list[int], video_seeds: set[int], out: Callab
             if rrd is not None:
                 rrd.close()
             valid = [g for g in gates if g is not None]
-            out({"seed": seed, "success": success, "sum_reward": float(data["reward"][0, :length].sum()),
+            twin = env.envs[0].unwrapped
+            out({"seed": seed, "success": success, "outcome": twin.last_outcome,
+                 "sum_reward": float(data["reward"][0, :length].sum()),
                  "steps": length, "seconds": time.perf_counter() - start, "video": video,
                  "last_action": [round(float(a), 6) for a in data["action"][0, length - 1]],
                  "mean_gate": float(np.mean(valid)) if valid else None})
     finally:
         close_envs(envs)
+
+
+def failure_counts(results: list[dict]) -> dict[str, int]:
+    """How the failed episodes ended (`Task.outcome`: "slipped from the jaws", ...), the most frequent first."""
+    counts = Counter(r["outcome"] for r in results if not r["success"] and r.get("outcome"))
+    return dict(counts.most_common())
 
 
 def checkpoint_name(path: str) -> str:
@@ -313,6 +322,7 @@ def evaluate(spec: EvalSpec, progress: Callable[[dict], None] | None = None) -> 
             "spec": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(spec).items()}}
     gates = [r["mean_gate"] for r in results if r.get("mean_gate") is not None]
     info["summary"]["mean_gate"] = float(np.mean(gates)) if gates else None
+    info["summary"]["failures"] = failure_counts(results)
     if spec.output_dir is not None:
         out = Path(spec.output_dir)
         out.mkdir(parents=True, exist_ok=True)

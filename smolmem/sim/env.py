@@ -92,6 +92,7 @@ class TwinEnv(gym.Env):
         self.step_count = 0
         self.episode = None
         self.instruction = ""
+        self.last_outcome: str | None = None  # how the last finished episode ended (Task.outcome)
 
     # LeRobot's eval reads the language instruction through env.call("task_description") or "task".
     @property
@@ -138,10 +139,16 @@ class TwinEnv(gym.Env):
         mujoco.mj_step(self.model, self.data, nstep=SUBSTEPS)
         self.step_count += 1
         self.task_spec.before_step(self.model, self.data, self.step_count)
-        success, failed = self.task_spec.evaluate(self.model, self.data, self.tcp_position())
+        tcp = self.tcp_position()
+        success, failed = self.task_spec.evaluate(self.model, self.data, tcp)
+        self.task_spec.track(self.data, tcp, float(self.joint_positions()[-1]))
         terminated = success or failed
         truncated = self.step_count >= self.max_episode_steps
-        return self._observation(), float(success), terminated, truncated, self._info(success)
+        info = self._info(success)
+        if terminated or truncated:
+            # kept past the reset a vector env does at once, for whoever reads it after the rollout
+            self.last_outcome = info["outcome"] = self.task_spec.outcome(success, failed)
+        return self._observation(), float(success), terminated, truncated, info
 
     def joint_positions(self) -> np.ndarray:
         """Present joint positions in LeRobot units."""

@@ -98,6 +98,11 @@ def test_smolmem_eval_agrees_with_lerobot_eval(tiny_smolmem, tmp_path):
     ref_success = [bool(s) for t in ref["per_task"] for s in t["metrics"]["successes"]]
     assert len(ref_success) == n, f"lerobot-eval's eval_info.json has no per-episode results: {list(ref)}"
     assert ref_success == [e["success"] for e in mine["per_episode"]]
+    from smolmem.sim.tasks.pick_place import OUTCOMES
+
+    # how each episode ended, and the failed ones counted by it
+    assert all(e["outcome"] in OUTCOMES for e in mine["per_episode"]), mine["per_episode"]
+    assert sum(mine["summary"]["failures"].values()) == n - sum(ref_success)
     # the trajectories themselves: every frame of lerobot-eval's videos (top camera) matches ours, up to
     # video compression, and differs from another seed's
     import av

@@ -94,3 +94,42 @@ def test_a_cube_pushed_onto_the_goal_is_not_placed_one_lifted_onto_it_is(seed):
         assert success == lifted, f"lifted={lifted}: success={success}"
         assert np.linalg.norm(env.data.xpos[env.task_spec.named_body][:2] - goal) < 0.03
     env.close()
+
+
+def test_a_failed_pick_place_says_how_it_failed():
+    """Each way the named cube can end up off the goal gets its own outcome, reported when the episode ends."""
+    import numpy as np
+
+    from smolmem.sim.env import TwinEnv
+    from smolmem.sim.tasks import pick_place as pp
+    from smolmem.sim.tasks.base import CUBE_HALF, set_free_pose
+
+    env = TwinEnv("PickPlace", image_size=64, cameras=("top",), max_episode_steps=40)
+
+    def episode(jaw: float, drop_at=None, lift: str | None = "cube_joint") -> tuple[str, dict]:
+        env.reset(seed=3)
+        action = env.joint_positions()
+        action[-1] = jaw  # the arm stays up at its start pose; the jaws shut (0) or open (50)
+        for _ in range(10):
+            env.step(action)
+        if lift is not None:
+            body = env.task_spec.cube_body if lift == "cube_joint" else env.task_spec.distractor_body
+            xy = env.data.xpos[body][:2].copy() if drop_at is None else drop_at
+            set_free_pose(env.model, env.data, lift, [*xy, CUBE_HALF + 0.05], env.episode.extras["cube_yaw"])
+        truncated, info = False, {}
+        while not truncated:
+            _, _, terminated, truncated, info = env.step(action)
+            assert not terminated
+        return env.last_outcome, info
+
+    assert episode(0.0, lift=None)[0] == pp.NOT_PICKED
+    assert episode(0.0, lift="distractor_joint")[0] == pp.WRONG_CUBE
+    outcome, info = episode(0.0)  # falls back where it lay, the shut jaws far above
+    assert outcome == info["outcome"] == pp.SLIPPED
+    assert episode(50.0)[0] == pp.RELEASED_EARLY
+    goal = env.task_spec.target_xy
+    assert episode(50.0, drop_at=goal + [0.05, 0.0])[0] == pp.BESIDE_GOAL
+    assert env.task_spec.outcome(True, False) == pp.PLACED
+    assert {pp.NOT_PICKED, pp.WRONG_CUBE, pp.SLIPPED, pp.RELEASED_EARLY, pp.BESIDE_GOAL} <= set(pp.OUTCOMES)
+    assert np.linalg.norm(env.data.xpos[env.task_spec.named_body][:2] - goal) > 0.035  # it did land beside
+    env.close()

@@ -9,6 +9,9 @@ import mujoco
 import numpy as np
 
 CUBE_HALF = 0.0125
+# `Task.outcome` labels every task can give
+SUCCEEDED = "succeeded"
+NOT_DONE = "not done in time"
 COLORS: dict[str, tuple[float, float, float]] = {
     "red": (0.85, 0.12, 0.1),
     "green": (0.15, 0.7, 0.2),
@@ -35,6 +38,7 @@ class Task(abc.ABC):
     # instructions this task can give in place of its own, to test that a policy reads them (TwinEnv's
     # `language_probe`, passed to `reset` as options["language_probe"])
     language_probes: tuple[str, ...] = ()
+    failure = "failed"  # `outcome` of an episode `evaluate` ended as failed
 
     @abc.abstractmethod
     def build(self, spec: mujoco.MjSpec) -> None:
@@ -65,6 +69,15 @@ class Task(abc.ABC):
     @abc.abstractmethod
     def evaluate(self, model: mujoco.MjModel, data: mujoco.MjData, tcp: np.ndarray) -> tuple[bool, bool]:
         """Return (success, failed) after a step."""
+
+    def track(self, data: mujoco.MjData, tcp: np.ndarray, gripper: float) -> None:  # noqa: B027
+        """Follow what happens in the episode after each step (`gripper`: the jaw in LeRobot's 0-100), for
+        `outcome`; default: nothing."""
+
+    def outcome(self, success: bool, failed: bool) -> str:
+        """How the episode ended (`success`, `failed`: `evaluate`'s last answer), in a few words a person reads
+        ("placed", "slipped from the jaws", ...): what went wrong, not only that it did."""
+        return SUCCEEDED if success else (self.failure if failed else NOT_DONE)
 
 
 def body_state(data: mujoco.MjData, body: int) -> list[float]:

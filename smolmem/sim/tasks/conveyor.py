@@ -31,6 +31,7 @@ _TEMPLATES = ("pick the {c} cube off the belt and put it in the {t} bowl",
 
 class Conveyor(Task):
     name = "Conveyor"
+    failure = "the cube left the belt"
     max_steps = 230
 
     def __init__(self, speed_range: tuple[float, float] = (0.02, 0.045)):

@@ -24,6 +24,7 @@ _TEMPLATES = ("touch the spot that lit up", "tap the spot that flashed at the st
 
 class CueRecall(Task):
     name = "CueRecall"
+    failure = "touched a spot that was not cued"
 
     def __init__(self, num_spots: int = 3, cue_steps: int = 10, delay_steps: int = 60):
         if num_spots < 2:

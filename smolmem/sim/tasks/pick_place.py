@@ -8,6 +8,7 @@ import numpy as np
 from smolmem.sim.tasks.base import (
     COLORS,
     CUBE_HALF,
+    NOT_DONE,
     EpisodeState,
     Task,
     add_bowl,
@@ -28,11 +29,24 @@ _PAD_TEMPLATES = ("put the {c} cube on the {t} target", "place the {c} block on 
 # the named cube's centre this far above where it rests on the table: it was lifted, not pushed or tipped (a cube
 # tipped onto an edge rises ~0.5 cm)
 LIFTED = 0.015
+# Below this (LeRobot's gripper 0-100), jaws that had closed on the 2.5 cm cube (~18) hold nothing: it slipped out
+JAWS_SHUT = 10.0
+# How a PickPlace episode ended (`PickPlace.outcome`): a failed one by what happened to the named cube last
+PLACED = "placed"
+NOT_PICKED = "not picked up"
+WRONG_CUBE = "picked the other cube"
+SLIPPED = "slipped from the jaws"
+RELEASED_EARLY = "let go on the way"
+BESIDE_GOAL = "put down beside the goal"
+HELD = "still held at the end"
+KNOCKED_OFF = "knocked off the table"
+OUTCOMES = (PLACED, NOT_PICKED, WRONG_CUBE, SLIPPED, RELEASED_EARLY, BESIDE_GOAL, HELD, NOT_DONE, KNOCKED_OFF)
 
 
 class PickPlace(Task):
     name = "PickPlace"
     max_steps = 220
+    failure = KNOCKED_OFF
     # "other": the same scene, the instruction names the distractor's colour, and success is placing that cube;
     # "blank": no instruction at all (success: the usual cube, which nothing names)
     language_probes = ("other", "blank")
@@ -84,6 +98,9 @@ class PickPlace(Task):
         self.target_xy = np.asarray(target_xy)
         self.use_bowl = use_bowl
         self.lifted = False
+        self.other_lifted = False
+        self.carried = False  # the named cube is off the table now
+        self.fall: str | None = None  # how it last came back down: SLIPPED, RELEASED_EARLY or BESIDE_GOAL
         return EpisodeState(instruction=instruction, extras={
             "cube_xy": np.asarray(cube_xy), "cube_yaw": float(cube_yaw), "target_xy": self.target_xy,
             "use_bowl": use_bowl,
@@ -93,14 +110,50 @@ class PickPlace(Task):
         """The named cube (not the distractor, unless a language probe named it) and the bowl's or target's centre."""
         return np.array([*body_state(data, self.named_body), *self.target_xy], dtype=np.float32)
 
+    @property
+    def goal_radius(self) -> float:
+        """How far from the goal's centre the cube may rest (metres)."""
+        return 0.035 if self.use_bowl else 0.03
+
     def evaluate(self, model, data, tcp) -> tuple[bool, bool]:
         """Success: the named cube was lifted off the table, then put down on the goal and let go (pushed onto the
         pad, which has no collision, it is not placed)."""
         body = self.named_body
         cube = data.xpos[body]
         self.lifted = self.lifted or cube[2] > CUBE_HALF + LIFTED
-        in_target = np.linalg.norm(cube[:2] - self.target_xy) < (0.035 if self.use_bowl else 0.03)
+        in_target = np.linalg.norm(cube[:2] - self.target_xy) < self.goal_radius
         resting = cube[2] < 0.03 and np.linalg.norm(data.cvel[body][3:]) < 0.05
         released = tcp[2] - cube[2] > 0.02  # the gripper has let go and moved up
         fell = cube[2] < -0.05
         return bool(self.lifted and in_target and resting and released), bool(fell)
+
+    def track(self, data, tcp, gripper: float) -> None:
+        """Each time the lifted named cube comes back down off the goal, note how: out of jaws that then shut
+        (slipped), let go far from the goal, or set down beside it (within twice the goal's radius)."""
+        named = data.xpos[self.named_body]
+        other = self.distractor_body if self.named_body == self.cube_body else self.cube_body
+        self.other_lifted = self.other_lifted or data.xpos[other][2] > CUBE_HALF + LIFTED
+        if named[2] > CUBE_HALF + LIFTED:
+            self.carried = True
+            return
+        if not self.carried or named[2] > CUBE_HALF + 0.005:
+            return
+        self.carried = False
+        off = float(np.linalg.norm(named[:2] - self.target_xy))
+        if off < self.goal_radius:
+            self.fall = None
+        elif gripper < JAWS_SHUT:
+            self.fall = SLIPPED
+        else:
+            self.fall = BESIDE_GOAL if off < 2 * self.goal_radius else RELEASED_EARLY
+
+    def outcome(self, success: bool, failed: bool) -> str:
+        if success:
+            return PLACED
+        if failed:
+            return self.failure
+        if not self.lifted:
+            return WRONG_CUBE if self.other_lifted else NOT_PICKED
+        if self.carried:
+            return HELD
+        return self.fall or NOT_DONE
