@@ -9,12 +9,17 @@
 #
 #   recipes/pixels_from_recording.sh so101            # 200 episodes, 1600 steps: the run in docs/results.md
 #   IMAGE_SIZE=256 STEPS=3200 recipes/pixels_from_recording.sh so101   # the longer recipe (~72 min)
+#   PERCEPTION_STEPS=2000 recipes/pixels_from_recording.sh so101      # the perception twice as long: see below
 #
 # On a 2-core AMD EPYC (AVX2, fp32), nothing else running: recording ~10 min, labelling ~10 s, perception ~6 min,
 # policy ~20 min (prefill ~5 min, then ~0.55 s a step; a second job on the cores makes it several times slower),
 # evaluation ~2.5 min per 100 episodes with two workers. IMAGE_SIZE=256
 # (the perception reads the cube with 4x the pixels; the policy still sees 128): recording ~16 min, perception
 # ~18 min, policy ~30 min, 54 min in all (docs/results.md has what it reached).
+# PERCEPTION_STEPS=2000 (~2 min more on a 2-core AMD EPYC Zen 5, ~2.3 estimated on a Zen 2): on the Zen 5 demo's
+# recording and policy, 73-77/100 on the validation block against 66-69 at 1000 steps (three perception seeds), and
+# 130/200 on the test block against 107/200 (docs/results.md). Not yet the default: the demo runs these settings and
+# its 25 minutes have no room for it (issue 24).
 # A real SO-101 recording takes the same steps from `smolmem perception label` on (its camera names and sizes as
 # the perception's --cameras / --image-size; the top camera's pose must be the twin's for --calibrated).
 set -euo pipefail
