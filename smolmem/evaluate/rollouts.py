@@ -209,7 +209,7 @@ def _worker(spec: EvalSpec, seeds: list[int], video_seeds: set[int], out: Callab
                 rrd.close()
             valid = [g for g in gates if g is not None]
             twin = env.envs[0].unwrapped
-            out({"seed": seed, "success": success, "outcome": twin.last_outcome,
+            out({"seed": seed, "success": success, "outcome": getattr(twin, "last_outcome", None),
                  "sum_reward": float(data["reward"][0, :length].sum()),
                  "steps": length, "seconds": time.perf_counter() - start, "video": video,
                  "last_action": [round(float(a), 6) for a in data["action"][0, length - 1]],
