@@ -141,7 +141,7 @@ class TwinEnv(gym.Env):
         self.task_spec.before_step(self.model, self.data, self.step_count)
         tcp = self.tcp_position()
         success, failed = self.task_spec.evaluate(self.model, self.data, tcp)
-        self.task_spec.track(self.data, tcp, float(self.joint_positions()[-1]))
+        self.task_spec.track(self.data, float(self.joint_positions()[-1]))
         terminated = success or failed
         truncated = self.step_count >= self.max_episode_steps
         info = self._info(success)

@@ -70,7 +70,7 @@ class Task(abc.ABC):
     def evaluate(self, model: mujoco.MjModel, data: mujoco.MjData, tcp: np.ndarray) -> tuple[bool, bool]:
         """Return (success, failed) after a step."""
 
-    def track(self, data: mujoco.MjData, tcp: np.ndarray, gripper: float) -> None:  # noqa: B027
+    def track(self, data: mujoco.MjData, gripper: float) -> None:  # noqa: B027
         """Follow what happens in the episode after each step (`gripper`: the jaw in LeRobot's 0-100), for
         `outcome`; default: nothing."""
 

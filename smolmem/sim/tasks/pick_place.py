@@ -69,7 +69,7 @@ class PickPlace(Task):
         self.pad_geom = model.geom("pad_geom").id
         self.cube_body = model.body("cube").id
         self.distractor_body = model.body("distractor").id
-        self.named_body = self.cube_body
+        self.named_body, self.other_body = self.cube_body, self.distractor_body
 
     def reset(self, model, data, rng, cue_rng, options) -> EpisodeState:
         names = list(COLORS)
@@ -95,6 +95,7 @@ class PickPlace(Task):
         if probe == "blank":
             instruction = ""
         self.named_body = self.distractor_body if named != cube_c else self.cube_body
+        self.other_body = self.cube_body if named != cube_c else self.distractor_body
         self.target_xy = np.asarray(target_xy)
         self.use_bowl = use_bowl
         self.lifted = False
@@ -127,12 +128,11 @@ class PickPlace(Task):
         fell = cube[2] < -0.05
         return bool(self.lifted and in_target and resting and released), bool(fell)
 
-    def track(self, data, tcp, gripper: float) -> None:
+    def track(self, data, gripper: float) -> None:
         """Each time the lifted named cube comes back down off the goal, note how: out of jaws that then shut
         (slipped), let go far from the goal, or set down beside it (within twice the goal's radius)."""
         named = data.xpos[self.named_body]
-        other = self.distractor_body if self.named_body == self.cube_body else self.cube_body
-        self.other_lifted = self.other_lifted or data.xpos[other][2] > CUBE_HALF + LIFTED
+        self.other_lifted = self.other_lifted or data.xpos[self.other_body][2] > CUBE_HALF + LIFTED
         if named[2] > CUBE_HALF + LIFTED:
             self.carried = True
             return
