@@ -30,6 +30,10 @@ PERCEPTION_STEPS=${PERCEPTION_STEPS:-1000}
 # the checkpoint keeps an exponential moving average of the policy's weights (0 = the last step's weights): four
 # training seeds gave 77-83/100 averaged against 61-85/100 plain on the validation block (docs/results.md)
 WEIGHT_AVERAGE=${WEIGHT_AVERAGE:-0.995}
+# each chunk's flow starts from the episode's noise times NOISE_SCALE (an inference setting the checkpoint keeps; 1:
+# the noise it was trained from): 0 placed 124/200 and 152/200 on the test block where 1 placed 107/200 and 121/200
+# (two Zen 5 demo checkpoints; docs/results.md). The recipe's fp32 rows there were measured with 1
+NOISE_SCALE=${NOISE_SCALE:-0}
 SAVE_FREQ=${SAVE_FREQ:-$STEPS}  # also keep a policy checkpoint every SAVE_FREQ steps (benchmarks/learning_curve.py)
 IMAGE_SIZE=${IMAGE_SIZE:-128}  # the twin's cameras, square pixels (128 or 256); the policy resizes for its VLM
 EVAL_EPISODES=${EVAL_EPISODES:-100}
@@ -51,7 +55,7 @@ RESUME=()  # a recording that was interrupted continues to EPISODES (a finished 
     --policy.use_environment_state=true --policy.spatial_keypoints=8 --policy.n_action_steps=50 \
     '--policy.environment_state_ignore=["object.z"]' --policy.prefix_cache_every=2 \
     --policy.scheduler_warmup_steps=$((STEPS / 30)) --policy.scheduler_decay_steps="$STEPS" \
-    --policy.weight_average_decay="$WEIGHT_AVERAGE"
+    --policy.weight_average_decay="$WEIGHT_AVERAGE" --policy.inference_noise_scale="$NOISE_SCALE"
 [ -d "$OUT/seeing" ] || "$BIN/smolmem" perception attach --policy "$OUT/train/policy/checkpoints/last/pretrained_model" \
     --perception "$OUT/perception/model" --output "$OUT/seeing"
 "$BIN/smolmem" eval --policy "$OUT/seeing" --robot "$ROBOT" --task PickPlace --episodes "$EVAL_EPISODES" \

@@ -41,6 +41,9 @@ def add_parser(sub) -> None:
     p.add_argument("--n-action-steps", type=int, default=None,
                    help="actions executed from each predicted chunk before the next is predicted (default: the "
                         "checkpoint's n_action_steps; at most its chunk_size)")
+    p.add_argument("--noise-scale", type=float, default=None,
+                   help="SmolMem: each chunk's flow starts from the episode's noise times this, 0 to 1 (default: the "
+                        "checkpoint's inference_noise_scale; 0: its most typical chunk)")
     p.add_argument("--dtype", choices=("auto", "float32", "bfloat16", "int8"), default=None,
                    help="SmolMem inference dtype (default: the checkpoint's; nano-cpu checkpoints say auto, which is "
                         "bfloat16 only on a CPU with native bf16: `smolmem info` shows this CPU's path)")
@@ -73,7 +76,17 @@ def _overrides(args) -> dict:
         if args.n_action_steps < 1:
             raise SmolMemError("--n-action-steps must be at least 1")
         overrides["n_action_steps"] = args.n_action_steps
-    return overrides
+    return overrides | noise_scale_override(args.noise_scale)
+
+
+def noise_scale_override(scale: float | None) -> dict[str, float]:
+    """The policy override that `--noise-scale` asks for ({} when not given); outside 0-1 a clear error."""
+    if scale is None:
+        return {}
+    if not 0 <= scale <= 1:
+        raise SmolMemError(f"--noise-scale is {scale:g}: use a value from 0 (every chunk from zero noise) to 1 (the "
+                           "noise the policy was trained from)")
+    return {"inference_noise_scale": scale}
 
 
 def cmd_eval(args) -> int:

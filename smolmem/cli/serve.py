@@ -9,6 +9,7 @@ import signal
 import threading
 from pathlib import Path
 
+from smolmem.cli.eval import noise_scale_override
 from smolmem.errors import SmolMemError
 
 
@@ -81,6 +82,9 @@ def _policy_options(p, n_action_steps_help: str) -> None:
                         "10); fewer is faster")
     p.add_argument("--n-action-steps", type=int, default=None,
                    help=f"{n_action_steps_help} (default: the checkpoint's n_action_steps; at most its chunk_size)")
+    p.add_argument("--noise-scale", type=float, default=None,
+                   help="SmolMem: each chunk's flow starts from the episode's noise times this, 0 to 1 (default: the "
+                        "checkpoint's inference_noise_scale)")
 
 
 def _rename_map(text: str) -> dict[str, str]:
@@ -107,7 +111,7 @@ def _overrides(args) -> dict:
         out["num_steps"] = args.denoise_steps
     if args.dtype:
         out["inference_dtype"] = args.dtype
-    return out
+    return out | noise_scale_override(args.noise_scale)
 
 
 def cmd_serve(args) -> int:

@@ -169,7 +169,8 @@ class Demo:
                 *policy_args(use_memory=False, use_world_model=False, use_environment_state=True, spatial_keypoints=8,
                              # the whole 50-action chunk: it grasps more often than 25 (notes/results-history.md)
                              n_action_steps=50, environment_state_ignore=list(p.seeing_ignore),
-                             prefix_cache_every=p.seeing_prefix_every, weight_average_decay=p.seeing_weight_average),
+                             prefix_cache_every=p.seeing_prefix_every, weight_average_decay=p.seeing_weight_average,
+                             inference_noise_scale=p.seeing_noise_scale),
                 *train_args(batch_size=p.seeing_batch_size)]
         checkpoint = run_lerobot_train(args, run, log=self.layout.train_log(SEEING),
                                        progress=self._bar(f"3/4 training {SEEING} (PickPlace told the labels)", steps),

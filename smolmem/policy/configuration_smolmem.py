@@ -98,6 +98,9 @@ class SmolMemConfig(PreTrainedConfig):
     layout_perception_path: str | None = None
     layout_perception: str | None = None
     num_steps: int = 10  # Euler steps at inference
+    # At inference, the chunk's flow starts from the episode's noise times this (1: as trained; 0: every chunk from
+    # zero, the flow's most typical chunk). Training is unchanged.
+    inference_noise_scale: float = 1.0
     time_beta_alpha: float = 1.5
     time_beta_beta: float = 1.0
 
@@ -236,6 +239,9 @@ class SmolMemConfig(PreTrainedConfig):
             raise ValueError("SmolMem needs at least one camera (observation.images.<name>) in the dataset")
         if self.action_feature is None:
             raise ValueError("SmolMem needs an 'action' feature")
+        if not 0 <= self.inference_noise_scale <= 1:
+            raise ValueError(f"inference_noise_scale is {self.inference_noise_scale}: use a value from 0 (every chunk "
+                             "from zero noise) to 1 (the noise it was trained from)")
         if self.environment_state_train_noise < 0:
             raise ValueError("environment_state_train_noise is a standard deviation in metres (>= 0)")
         if self.environment_state_ignore:

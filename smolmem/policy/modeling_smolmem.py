@@ -292,6 +292,7 @@ class SmolMemPolicy(PreTrainedPolicy):
         if noise is None and not self.training:
             seen = [batch[OBS_STATE], *[batch[k] for k in self.camera_keys[:1] if k in batch]]
             noise = self._noise.sample(seen, (self.config.chunk_size, self.model.noise_dim), enc.cognitive.device)
+            noise = noise * self.config.inference_noise_scale
         return self.model.sample_actions(ctx, b, self.action_dim, enc.cognitive.device, noise)
 
     @torch.no_grad()

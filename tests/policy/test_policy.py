@@ -461,3 +461,20 @@ def test_an_episodes_actions_depend_on_the_episode_alone_not_on_what_ran_before_
     given = torch.zeros(1, 10, 6)  # noise passed in is used as it is
     policy.reset()
     assert torch.equal(policy.predict_action_chunk(frame, noise=given), policy.predict_action_chunk(frame, noise=given))
+
+
+def test_the_inference_noise_scale_moves_each_chunk_towards_the_one_from_zero_noise():
+    """inference_noise_scale multiplies the episode's noise: 0 gives the chunk integrated from zero (the same for
+    every episode noise), 1 the chunk as before, values between lie between; outside 0-1 it is refused."""
+    frame = frame_batch(1)
+    chunks = {}
+    for scale in (0.0, 0.5, 1.0):
+        policy = make_policy(use_world_model=False, inference_noise_scale=scale).eval()
+        torch.manual_seed(0)
+        chunks[scale] = policy.predict_action_chunk(frame)
+    policy.reset()
+    torch.testing.assert_close(chunks[0.0], policy.predict_action_chunk(frame, noise=torch.zeros(1, 10, 6)))
+    assert torch.equal(chunks[1.0], make_policy(use_world_model=False).eval().predict_action_chunk(frame))
+    assert (chunks[0.5] - chunks[0.0]).abs().mean() < (chunks[1.0] - chunks[0.0]).abs().mean()
+    with pytest.raises(ValueError, match="inference_noise_scale"):
+        make_config(inference_noise_scale=1.5).validate_features()
