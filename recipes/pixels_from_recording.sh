@@ -18,8 +18,8 @@
 # ~18 min, policy ~30 min, 54 min in all (docs/results.md has what it reached).
 # PERCEPTION_STEPS=2000 (~2 min more on a 2-core AMD EPYC Zen 5, ~2.3 estimated on a Zen 2): on the Zen 5 demo's
 # recording and policy, 73-77/100 on the validation block against 66-69 at 1000 steps (three perception seeds), and
-# 130/200 on the test block against 107/200 (docs/results.md). Not yet the default: the demo runs these settings and
-# its 25 minutes have no room for it (issue 24).
+# 130/200 on the test block against 107/200 (146/200 against 124/200 from zero noise; docs/results.md). Not yet the
+# default: the demo runs these settings and its 25 minutes have no room for it (issue 24).
 # A real SO-101 recording takes the same steps from `smolmem perception label` on (its camera names and sizes as
 # the perception's --cameras / --image-size; the top camera's pose must be the twin's for --calibrated).
 set -euo pipefail

@@ -117,9 +117,9 @@ class DemoPlan:
     seeing_ignore: list[str] = field(default_factory=lambda: ["object.z"])
     seeing_prefix_every: int = 2  # the prefill encodes every other frame; the one between reuses it
     seeing_weight_average: float = 0.995  # four training seeds: 77-83/100 averaged against 61-85/100 plain
-    # Each chunk's flow from zero noise (the checkpoint's inference_noise_scale; training is unchanged): on the test
-    # block the Zen 5 demo's checkpoint placed 124/200 so, against 107/200 from the noise it was trained with, after
-    # 68 against 63/100 on the validation block (benchmarks/results/pick_place_noise_scale.json)
+    # Each chunk's flow from zero noise (the checkpoint's inference_noise_scale; training is unchanged): chosen on
+    # the validation block (the Zen 5 demo's checkpoint 68/100 against 63/100 from the noise it was trained with),
+    # then 124/200 against 107/200 on the test block (benchmarks/results/pick_place_noise_scale.json)
     seeing_noise_scale: float = 0.0
     perception_steps: int = 1000
     perception_batch_size: int = 32
