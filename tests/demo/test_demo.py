@@ -80,6 +80,7 @@ def test_quick_demo_resumes_after_interruption_and_writes_a_consistent_report(tm
     assert seeing.config.use_environment_state and seeing.config.layout_perception and not seeing.config.use_memory
     assert seeing.config.environment_state_kind == "kinematic" and seeing.config.n_action_steps == 50
     assert seeing.config.environment_state_ignore == ["object.z"] and seeing.config.weight_average_decay == 0.995
+    assert seeing.config.inference_noise_scale == 0.0  # each chunk from zero noise (pick_place_noise_scale.json)
     assert json.loads((out / "eval" / "seeing" / "PickPlace" / "eval_info.json").read_text())["policy"] == str(
         out / "seeing")
 
