@@ -157,19 +157,14 @@ def test_gate_bar_length_follows_the_gate():
     assert draw_gate_frame(cams, None, None, 0, "x").shape == (128 + 40, 128, 3)
 
 
-def test_n_action_steps_beyond_the_chunk_is_refused_before_any_rollout(tiny_smolmem, tmp_path):
+@pytest.mark.parametrize(("option", "value", "message"), [
+    ("--n-action-steps", "11", "n_action_steps 11 is outside 1..10"),
+    ("--noise-scale", "1.5", "--noise-scale is 1.5: use a value from 0"),
+])
+def test_a_policy_override_out_of_range_is_refused_before_any_rollout(tiny_smolmem, tmp_path, option, value, message):
     proc = subprocess.run([str(BIN / "smolmem"), "eval", "--policy", str(tiny_smolmem), "--task", "PickPlace",
-                           "--episodes", "1", "--n-action-steps", "11", "--output", str(tmp_path)],
+                           "--episodes", "1", option, value, "--output", str(tmp_path)],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2, proc.stderr[-2000:]
-    assert "n_action_steps 11 is outside 1..10" in proc.stderr and "Traceback" not in proc.stderr
-    assert not (tmp_path / "eval_info.json").exists()
-
-
-def test_a_noise_scale_outside_0_to_1_is_refused_before_any_rollout(tiny_smolmem, tmp_path):
-    proc = subprocess.run([str(BIN / "smolmem"), "eval", "--policy", str(tiny_smolmem), "--task", "PickPlace",
-                           "--episodes", "1", "--noise-scale", "1.5", "--output", str(tmp_path)],
-                          capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 2, proc.stderr[-2000:]
-    assert "--noise-scale is 1.5: use a value from 0" in proc.stderr and "Traceback" not in proc.stderr
+    assert message in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "eval_info.json").exists()
