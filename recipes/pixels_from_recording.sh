@@ -34,6 +34,9 @@ WEIGHT_AVERAGE=${WEIGHT_AVERAGE:-0.995}
 # the noise it was trained from): 0 placed 124/200 and 152/200 on the test block where 1 placed 107/200 and 121/200
 # (two Zen 5 demo checkpoints; docs/results.md). The recipe's fp32 rows there were measured with 1
 NOISE_SCALE=${NOISE_SCALE:-0}
+# the perception's wrist stem reads its camera averaged over WRIST_POOL x WRIST_POOL pixels (1: full resolution, as
+# the rows measured up to 5e8ad34): a quarter cheaper a step, about as good on three seeds (docs/results.md)
+WRIST_POOL=${WRIST_POOL:-4}
 SAVE_FREQ=${SAVE_FREQ:-$STEPS}  # also keep a policy checkpoint every SAVE_FREQ steps (benchmarks/learning_curve.py)
 IMAGE_SIZE=${IMAGE_SIZE:-128}  # the twin's cameras, square pixels (128 or 256); the policy resizes for its VLM
 EVAL_EPISODES=${EVAL_EPISODES:-100}
@@ -49,7 +52,8 @@ RESUME=()  # a recording that was interrupted continues to EPISODES (a finished 
 [ -f "$OUT/labelled/meta/info.json" ] || "$BIN/smolmem" perception label --repo-id "$NAME" --root "$OUT/dataset" \
     --robot "$ROBOT" --out-root "$OUT/labelled"
 [ -f "$OUT/perception/model/model.safetensors" ] || "$BIN/smolmem" perception train --robot "$ROBOT" \
-    --dataset-root "$OUT/labelled" --calibrated --image-size "$IMAGE_SIZE" --steps "$PERCEPTION_STEPS" --output "$OUT/perception"
+    --dataset-root "$OUT/labelled" --calibrated --image-size "$IMAGE_SIZE" --steps "$PERCEPTION_STEPS" \
+    --wrist-pool "$WRIST_POOL" --output "$OUT/perception"
 "$BIN/smolmem" train --repo-id "${NAME}_kinematic" --root "$OUT/labelled" --output-dir "$OUT/train" \
     --preset nano-cpu --world-model-steps 0 --steps "$STEPS" --save-freq "$SAVE_FREQ" -- --batch_size=32 --policy.use_memory=false \
     --policy.use_environment_state=true --policy.spatial_keypoints=8 --policy.n_action_steps=50 \

@@ -72,6 +72,10 @@ def add_parser(sub) -> None:
     tr.add_argument("--test-shift-px", type=int, default=None,
                     help="with --calibrated: at run time the top image is also read moved by this many pixels each "
                          f"way and the nine readings averaged (default {tuned.RECORDING_TEST_SHIFT_PX}; 0: read once)")
+    tr.add_argument("--wrist-pool", type=int, default=None,
+                    help="with --calibrated: the wrist camera's stem reads its image averaged over N x N pixels "
+                         f"(default {tuned.RECORDING_STEM_POOL['wrist']}; 1: full resolution). Every output comes "
+                         "from the top camera; the wrist only teaches the shared instruction encoder")
     tr.add_argument("--heatmap-weight", type=float, default=None,
                     help=f"weight of the keypoint targets' loss (default {tuned.RENDER_HEATMAP_WEIGHT} on renders, "
                          f"{tuned.RECORDING_HEATMAP_WEIGHT} with --calibrated)")
@@ -140,6 +144,8 @@ def cmd_train(args) -> int:
     if args.locate_px is not None and args.locate_px != 0 and not 8 <= args.locate_px <= args.image_size // 2:
         raise SmolMemError(f"--locate-px must be 0 (off) or 8 to {args.image_size // 2} pixels (got {args.locate_px})")
     _check_test_shift(args.test_shift_px)
+    if args.wrist_pool is not None and not 1 <= args.wrist_pool <= 8:
+        raise SmolMemError(f"--wrist-pool must be 1 (full resolution) to 8 (got {args.wrist_pool})")
     common = {"task": args.task, "seed": args.seed, "steps": args.steps, "batch_size": args.batch_size,
               "lr": args.lr, "cameras": args.cameras.split(","), "eval_every": max(1, min(250, args.steps))}
     if args.dataset_root is None:
@@ -150,7 +156,8 @@ def cmd_train(args) -> int:
     else:
         chosen = {"shift_px": args.shift_px, "relocate": args.relocate, "find_object": args.find_object,
                   "arm_reference": args.arm_reference, "locate_px": args.locate_px,
-                  "test_shift_px": args.test_shift_px} if calibrated else {}
+                  "test_shift_px": args.test_shift_px,
+                  "stem_pool": None if args.wrist_pool is None else {"wrist": args.wrist_pool}} if calibrated else {}
         spec = recording_spec(args.output, args.dataset_root, repo_id=args.repo_id, robot=args.robot.lower(),
                               image_size=args.image_size, calibrated=calibrated,
                               frames_per_episode=args.frames_per_episode, heatmap_weight=args.heatmap_weight,

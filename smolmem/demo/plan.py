@@ -50,12 +50,14 @@ class StageSeconds:
 
 # The Xeon's default demo runs in benchmarks/results/ (demo_default_*.json). PickPlace's labelling, perception and
 # `seeing` policy from the demo's run on an AMD EPYC Zen 5 with AVX-512 BF16 (demo_default_seeing_bf16_avx512.json:
-# 24.9 min there); `seeing_step` is fitted so that the stage takes its 6.8 minutes with the Xeon's prefill constant
+# 24.9 min there); `seeing_step` is fitted so that the stage takes its 6.8 minutes with the Xeon's prefill constant.
+# Both perception steps are that run's (and the Zen 2's) times 0.74, what the wrist stem's pooling saved a step
+# when the two were timed in the same minute (pick_place_perception_steps.json)
 BF16_SECONDS = StageSeconds(
     machine="2-core Intel Xeon with AMX or AMD EPYC Zen 5 (bf16)", record_per_episode={"CueRecall": 1.2, "PickPlace": 1.6},
     record_beside_another=1.3, record_beside_training=0.4, train_start=20, prefill_per_frame=0.013,
     prefix_share_per_frame=0.0012, step={"smolmem": 0.37, "memory_off": 0.17}, seeing_step=0.13,
-    label_per_episode=0.01, perception_read_per_episode=0.034, perception_step=0.093, world_model_step=0.45,
+    label_per_episode=0.01, perception_read_per_episode=0.034, perception_step=0.069, world_model_step=0.45,
     world_model_slowdown=1.6,
     eval_per_episode={"CueRecall": 1.6, "PickPlace": 1.8}, overhead=20)
 # benchmarks/results/demo_default_fp32_avx2.json (the world model's step is the bf16 one scaled by the policy steps'
@@ -64,7 +66,7 @@ BF16_SECONDS = StageSeconds(
 FP32_SECONDS = replace(
     BF16_SECONDS, machine="2-core AMD EPYC, AVX2 only (fp32)", record_per_episode={"CueRecall": 2.0, "PickPlace": 2.4},
     prefill_per_frame=0.033, step={"smolmem": 1.3, "memory_off": 0.53}, seeing_step=0.53,
-    label_per_episode=0.04, perception_read_per_episode=0.9, perception_step=0.14, world_model_step=1.6,
+    label_per_episode=0.04, perception_read_per_episode=0.9, perception_step=0.104, world_model_step=1.6,
     eval_per_episode={"CueRecall": 2.7, "PickPlace": 2.8})
 SECONDS = {BF16: BF16_SECONDS, "float32": FP32_SECONDS}
 
@@ -112,16 +114,22 @@ class DemoPlan:
     # `seeing_ignore` holds told values at their mean (the grasp height: the same for every cube).
     seeing: bool = True
     seeing_episodes: int = 200  # 100: 58/100 on the validation block, against 78/100 (docs/results.md)
-    seeing_steps: int = 1600
+    # 1200, not 1600, pays for the perception's 2000 steps: with that perception 74/100 against 77/100 on the
+    # validation block (pick_place_perception_steps.json)
+    seeing_steps: int = 1200
     seeing_batch_size: int = 32
     seeing_ignore: list[str] = field(default_factory=lambda: ["object.z"])
-    seeing_prefix_every: int = 2  # the prefill encodes every other frame; the one between reuses it
+    # the prefill encodes every 4th frame, the three after it reuse it: the same policy trained so got 70/100
+    # against 68/100 with every other frame (validation, zero noise), for ~40% less encoding
+    seeing_prefix_every: int = 4
     seeing_weight_average: float = 0.995  # four training seeds: 77-83/100 averaged against 61-85/100 plain
     # Each chunk's flow from zero noise (the checkpoint's inference_noise_scale; training is unchanged): chosen on
     # the validation block (the Zen 5 demo's checkpoint 68/100 against 63/100 from the noise it was trained with),
     # then 124/200 against 107/200 on the test block (benchmarks/results/pick_place_noise_scale.json)
     seeing_noise_scale: float = 0.0
-    perception_steps: int = 1000
+    # three seeds at 2000 steps 73-77/100, at 1000 63-72/100 (the same policy; pick_place_perception_steps.json),
+    # the wrist stem at a quarter of its pixels (perception.tuned.RECORDING_STEM_POOL) to pay for half of them
+    perception_steps: int = 2000
     perception_batch_size: int = 32
 
     def record_task(self) -> str:

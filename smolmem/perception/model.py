@@ -55,6 +55,11 @@ class LayoutPerceptionConfig:
     # the window reader's last map is pooled to yaw_pool x yaw_pool cells: 2 kept too little of which way a 4-pixel
     # cube is turned, and on one seed in three its yaw stayed at the mean (models saved before the field: 2)
     yaw_pool: int = 4
+    # camera -> factor its stem's image is average-pooled by before the convolutions ({}: every camera at full
+    # resolution). With a calibrated camera every output comes from that camera (x, y by geometry, the yaw from its
+    # window): the others' stems only teach the shared instruction encoder, which a wrist stem does about as well
+    # from a quarter of the resolution at a sixteenth of its convolutions
+    stem_pool: dict[str, int] = field(default_factory=dict)
     vocab: list[str] = field(default_factory=lambda: [PAD, UNK])
     target_mean: list[float] = field(default_factory=lambda: [0.0] * len(TARGET_NAMES))
     target_std: list[float] = field(default_factory=lambda: [1.0] * len(TARGET_NAMES))
@@ -277,6 +282,10 @@ class LayoutPerception(nn.Module):
         if unknown:
             raise SmolMemError(f"the yaw is read from camera(s) {unknown}, which the perception does not see "
                                f"(its cameras: {c.cameras})")
+        pooled = sorted(set(c.stem_pool) - set(c.cameras))
+        if pooled or any(int(k) < 1 for k in c.stem_pool.values()):
+            raise SmolMemError(f"stem_pool {c.stem_pool} must map camera(s) the perception sees ({c.cameras}) to "
+                               "factors of at least 1")
         self.crops = nn.ModuleDict({cam: CropReader(px, c.image_size, pool=c.yaw_pool) for cam, px in c.yaw_crops.items()})
         if self.crops:
             width = sum(crop.dim + 2 for crop in self.crops.values())  # each window's features and its centre
@@ -307,7 +316,8 @@ class LayoutPerception(nn.Module):
         geometric = self.config.calibrated["camera"] if self.config.calibrated else None
         for cam in self.config.cameras:
             image = images[cam] * 2 - 1
-            keypoints, maps[cam] = self.stems[cam](image, text)
+            pool = self.config.stem_pool.get(cam, 1)
+            keypoints, maps[cam] = self.stems[cam](nn.functional.avg_pool2d(image, pool) if pool > 1 else image, text)
             points.append(keypoints.flatten(1))
             if cam in self.crops or (cam == geometric and self.locator is not None):
                 centre = peak_point(maps[cam][:, 0].detach())

@@ -66,6 +66,7 @@ class PerceptionTrainSpec:
     # camera -> window side in pixels the yaw is read from (LayoutPerceptionConfig.yaw_crops); None: YAW_CROPS for
     # the cameras it trains on (the top one's 16 pixels at 128 px, scaled with the image), else the keypoints alone
     yaw_crops: dict[str, int] | None = None
+    stem_pool: dict[str, int] = field(default_factory=dict)  # camera -> its stem's pooling (LayoutPerceptionConfig)
     # Learn from a recorded dataset instead of twin renders: its episodes' first frames, labelled by the arm's
     # kinematics (where the gripper closed and opened); `val_fraction` of its episodes are held out
     dataset_repo_id: str | None = None
@@ -127,7 +128,7 @@ def recording_spec(output_dir: Path, dataset_root: Path, repo_id: str | None = N
         settings.update(shift_px=at_image_size(tuned.RECORDING_SHIFT_PX, image_size), relocate=tuned.RECORDING_RELOCATE,
                         find_object=tuned.RECORDING_FIND_OBJECT, arm_reference=tuned.RECORDING_ARM_REFERENCE,
                         locate_px=at_image_size(tuned.RECORDING_LOCATE_PX, image_size),
-                        test_shift_px=tuned.RECORDING_TEST_SHIFT_PX)
+                        test_shift_px=tuned.RECORDING_TEST_SHIFT_PX, stem_pool=dict(tuned.RECORDING_STEM_POOL))
     unknown = set(overrides) - set(PerceptionTrainSpec.__dataclass_fields__)
     if unknown:
         raise TypeError(f"PerceptionTrainSpec has no field(s) {sorted(unknown)}")
@@ -206,6 +207,7 @@ def train_layout_perception(spec: PerceptionTrainSpec) -> dict:
         cam: at_image_size(px, spec.image_size) for cam, px in YAW_CROPS.items() if cam in spec.cameras and located}
     config = LayoutPerceptionConfig(cameras=list(spec.cameras), image_size=spec.image_size, vocab=vocab,
                                     yaw_crops=yaw_crops,
+                                    stem_pool={c: k for c, k in spec.stem_pool.items() if c in spec.cameras},
                                     target_mean=targets.mean(0).tolist(),
                                     target_std=np.maximum(targets.std(0), 1e-3).tolist(),
                                     task=task_id(spec.robot, spec.task),

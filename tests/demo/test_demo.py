@@ -76,11 +76,13 @@ def test_quick_demo_resumes_after_interruption_and_writes_a_consistent_report(tm
     assert names and all(n.startswith("kinematic.") for n in names)  # no simulator state
     perception = LayoutPerception.load(out / "perception" / "model").config
     assert perception.task == "SO101PickPlace-v0" and perception.calibrated and perception.test_shift_px == 1
+    assert perception.stem_pool == {"wrist": 4}  # the wrist stem at a quarter of its pixels (perception.tuned)
     seeing = SmolMemPolicy.from_pretrained(out / "seeing")  # the one checkpoint the evaluation ran
     assert seeing.config.use_environment_state and seeing.config.layout_perception and not seeing.config.use_memory
     assert seeing.config.environment_state_kind == "kinematic" and seeing.config.n_action_steps == 50
     assert seeing.config.environment_state_ignore == ["object.z"] and seeing.config.weight_average_decay == 0.995
     assert seeing.config.inference_noise_scale == 0.0  # each chunk from zero noise (pick_place_noise_scale.json)
+    assert seeing.config.prefix_cache_every == 4  # trained on every 4th frame's encoded prefix
     assert json.loads((out / "eval" / "seeing" / "PickPlace" / "eval_info.json").read_text())["policy"] == str(
         out / "seeing")
 

@@ -208,12 +208,33 @@ def test_a_perception_saved_before_the_window_pooling_was_a_setting_loads_as_it_
     PerceivedLayout(json.dumps(settings), 6).perception.load_state_dict(model.state_dict())
 
 
+def test_a_pooled_stem_reads_its_camera_at_a_lower_resolution_and_the_setting_is_saved(tmp_path):
+    """stem_pool averages a camera's image before its stem: detail that averages away within a 4x4 block does not
+    reach the pooled camera's score maps, while the same detail moves the full-resolution camera's."""
+    torch.manual_seed(0)
+    model = LayoutPerception(LayoutPerceptionConfig(cameras=["top", "wrist"], stem_pool={"wrist": 4}, channels=8,
+                                                    keypoints=4, vocab=[PAD, UNK, "red"])).eval()
+    images = {c: torch.rand(2, 3, 128, 128) * 0.5 + 0.25 for c in ("top", "wrist")}
+    ids, lengths = model.batch_tokens(["red", "red"])
+    _, maps = model(images, ids, lengths, return_maps=True)
+    assert maps["top"].shape[-2:] == (32, 32) and maps["wrist"].shape[-2:] == (8, 8)
+    checker = (torch.arange(128)[:, None] + torch.arange(128)[None, :]) % 2 * 0.4 - 0.2  # zero mean in 4x4 blocks
+    _, moved = model({c: x + checker for c, x in images.items()}, ids, lengths, return_maps=True)
+    assert torch.allclose(moved["wrist"], maps["wrist"], atol=1e-5)
+    assert not torch.allclose(moved["top"], maps["top"], atol=1e-3)
+    model.save(tmp_path / "model")
+    assert LayoutPerception.load(tmp_path / "model").config.stem_pool == {"wrist": 4}
+    with pytest.raises(SmolMemError, match="stem_pool"):
+        LayoutPerception(LayoutPerceptionConfig(cameras=["top"], stem_pool={"wrist": 4}))
+
+
 def test_cli_reports_bad_arguments_in_one_line(tmp_path):
     proc = subprocess.run([str(BIN / "smolmem"), "perception", "train", "--task", "Stack", "--output", str(tmp_path)],
                           capture_output=True, text=True)
     assert proc.returncode == 2 and "unknown task 'Stack'" in proc.stderr and "Traceback" not in proc.stderr
     for flag, value, message in (("--relocate", "1.5", "share of the images"), ("--locate-px", "4", "8 to 64"),
-                                 ("--test-shift-px", "9", "0 (off) to 4 pixels")):
+                                 ("--test-shift-px", "9", "0 (off) to 4 pixels"),
+                                 ("--wrist-pool", "0", "1 (full resolution) to 8")):
         proc = subprocess.run([str(BIN / "smolmem"), "perception", "train", "--dataset-root", str(tmp_path),
                                "--calibrated", flag, value, "--output", str(tmp_path / "out")],
                               capture_output=True, text=True)

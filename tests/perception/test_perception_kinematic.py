@@ -278,7 +278,7 @@ def test_record_label_train_attach_then_lerobot_eval_runs_the_one_checkpoint_on_
             "perception" / "model", "--output", tmp_path / "seeing")
     # the chosen default reads the top image nine times, shifted; the checkpoint carries the setting
     trained = json.loads((tmp_path / "perception" / "model" / "config.json").read_text())
-    assert trained["test_shift_px"] == 1
+    assert trained["test_shift_px"] == 1 and trained["stem_pool"] == {"wrist": 4}  # the wrist stem at 1/4 resolution
     # the windows are set for 128-px cameras: at 64 px they cover the same table with half the pixels
     assert (trained["locate_px"], trained["yaw_crops"], trained["max_reference_px"]) == (12, {"top": 8}, 4.0)
     settings = json.loads((tmp_path / "seeing" / "config.json").read_text())["layout_perception"]
