@@ -57,11 +57,12 @@ def test_four_robots_at_once_each_get_their_own_episode(engine, server, make_twi
         finally:
             twin.disconnect()
 
-    threads = [threading.Thread(target=drive, args=(s,)) for s in seeds]
+    threads = [threading.Thread(target=drive, args=(s,), daemon=True) for s in seeds]
     for t in threads:
         t.start()
     for t in threads:
         t.join(timeout=300)
+    assert not [t for t in threads if t.is_alive()], "a robot's episode did not end within 300 s"
     assert not errors, errors
     for s in seeds:
         np.testing.assert_array_equal(np.array(together[s]), np.array(alone[s]))
