@@ -31,8 +31,8 @@ def add_parser(sub) -> None:
                    help="the STS3215 variant: 7.4 (the kit's, on a 5 V supply; default) or 12 (on 12 V)")
     e.add_argument("--supply", type=float, default=None, help="supply voltage the servos read (default: the variant's)")
     e.add_argument("--fault", action="append", default=[], metavar="ID:KIND[=VALUE]",
-                   help="inject a fault into servo ID: silent, bad_checksum, partial, id_clash, wrong_model, "
-                        "wrong_firmware, overheat, low_voltage, high_voltage, overload, stall (repeat)")
+                   help="inject a fault into servo ID: silent (silent=N: its next N replies only), bad_checksum, partial, "
+                        "id_clash, wrong_model, wrong_firmware, overheat, low_voltage, high_voltage, overload, stall (repeat)")
     e.set_defaults(func=cmd_emulate)
     d = s.add_parser("doctor", help="check every servo on a port: model, firmware, voltage, temperature, limits",
                      description="Pings IDs 1-6 (or --ids) and prints a table with a verdict and the fix per servo. "

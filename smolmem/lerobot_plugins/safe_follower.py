@@ -111,7 +111,7 @@ class SmolMemSOFollower(SOFollower):
         self._limiter = CommandLimiter(self.limits, self.envelope())
         for motor in self.bus.motors:
             self.bus.write("Torque_Limit", motor, int(self.limits.of("torque_limit", motor)))
-        self._rest = self.bus.sync_read("Present_Position")
+        self._rest = self.bus.sync_read("Present_Position", num_retry=self.config.num_read_retries)
         self._goal = dict(self._rest)
         self.stall.reset()
         self.check_health(force=True)
@@ -224,9 +224,9 @@ class SmolMemSOFollower(SOFollower):
         if not force and now - self._last_health < self.config.health_every_s:
             return
         self._last_health = now
-        volts = self.bus.sync_read("Present_Voltage", normalize=False)
-        temps = self.bus.sync_read("Present_Temperature", normalize=False)
-        loads = self.bus.sync_read("Present_Load", normalize=False)
+        volts = self.bus.sync_read("Present_Voltage", normalize=False, num_retry=self.config.num_read_retries)
+        temps = self.bus.sync_read("Present_Temperature", normalize=False, num_retry=self.config.num_read_retries)
+        loads = self.bus.sync_read("Present_Load", normalize=False, num_retry=self.config.num_read_retries)
         for motor in self.bus.motors:
             v, t = volts[motor] / 10.0, float(temps[motor])
             verdict, why = self.health_thresholds.judge(v, t)
@@ -280,7 +280,7 @@ class SmolMemSOFollower(SOFollower):
             now = time.monotonic()
             goal = {motor_of(k): float(v) for k, v in action.items() if k.endswith(POSITION_SUFFIX)}
             present = self.bus.sync_read("Present_Position", num_retry=self.config.num_read_retries)
-            current = self.bus.sync_read("Present_Current", normalize=False)
+            current = self.bus.sync_read("Present_Current", normalize=False, num_retry=self.config.num_read_retries)
             self._current_ma = {m: c * CURRENT_MA_PER_UNIT for m, c in current.items()}
             error = {m: self._goal.get(m, present[m]) - present[m] for m in present}
             stalled = self.stall.update(current, error, now, present)
@@ -324,7 +324,7 @@ class SmolMemSOFollower(SOFollower):
     def _return_to_rest(self, timeout_s: float = 4.0) -> None:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            present = self.bus.sync_read("Present_Position")
+            present = self.bus.sync_read("Present_Position", num_retry=self.config.num_read_retries)
             if all(abs(present[m] - self._rest[m]) < 2.0 for m in self._rest):
                 return
             goal, _ = self._limiter.limit(dict(self._rest), present, time.monotonic())

@@ -46,7 +46,9 @@ class LocalPolicy:
         pass
 
 
-RETRYABLE = (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED)
+# CANCELLED reaches a robot when a stopping server finds the robot's call no longer active and cancels it before
+# the shutdown ends the call (a restart mid-request): asked again, like a request that found no server
+RETRYABLE = (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED, grpc.StatusCode.CANCELLED)
 
 
 def _server_busy(exc: grpc.RpcError) -> bool:

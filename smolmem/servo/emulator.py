@@ -38,7 +38,8 @@ MAX_SPEED = 3400.0  # steps/s with Goal_Velocity = 0 (an unloaded STS3215 at 12 
 
 @dataclass
 class Fault:
-    """Injected into one servo. `silent`: no status packets; `bad_checksum`/`partial`: corrupt or cut replies;
+    """Injected into one servo. `silent`: no status packets (with a value N: only the next N, as a loose cable or
+    noise loses one now and then); `bad_checksum`/`partial`: corrupt or cut replies;
     `id_clash`: a second servo with the same ID answers at the same time; `wrong_model`/`wrong_firmware`;
     `overheat`, `low_voltage`, `high_voltage`, `overload`: readings and status error bits; `stall`: the horn
     is blocked (position stays, current and load climb)."""
@@ -291,7 +292,12 @@ class BusServer:
             os.write(master, data)
 
     def _status(self, s: EmulatedServo, params: bytes = b"") -> bytes:
-        if s.has("silent"):
+        silent = next((f for f in s.faults if f.kind == "silent"), None)
+        if silent is not None:
+            if silent.value is not None:
+                silent.value -= 1
+                if silent.value <= 0:
+                    s.faults.remove(silent)
             return b""
         reply = pr.packet(s.servo_id, s.error_bits(), params)
         if s.has("bad_checksum"):

@@ -224,6 +224,65 @@ def test_after_a_server_restart_the_robot_holds_still_then_goes_on_with_fresh_me
     assert result.empty_ticks >= 15
 
 
+def test_a_request_being_computed_when_the_server_stops_is_asked_again_of_the_next_one(engine, make_twin,
+                                                                                      monkeypatch):
+    """The server stops (grace 0) while it computes a robot's chunk: the robot's call ends unanswered, and it asks
+    the server that comes back on the same port and goes on with fresh memory."""
+    frame = frame_of(make_twin(0))
+    first = PolicyServer(engine, port=0).start()
+    client = RemotePolicy(first.address, reconnect_s=30)
+    client.act(frame, 0, episode_start=True, seed=3)
+    computing, act = threading.Event(), engine.act
+
+    def slow_act(*args, **kwargs):
+        computing.set()
+        time.sleep(1.0)
+        return act(*args, **kwargs)
+
+    monkeypatch.setattr(engine, "act", slow_act)
+    got: dict = {}
+
+    def ask():
+        try:
+            got["reply"] = client.act(frame, 10)
+        except Exception as exc:  # reported below
+            got["error"] = exc
+
+    asking = threading.Thread(target=ask, daemon=True)
+    asking.start()
+    assert computing.wait(30)
+    first.stop(grace=0)
+    monkeypatch.setattr(engine, "act", act)
+    with PolicyServer(engine, port=first.port):
+        asking.join(60)
+    assert "error" not in got, got.get("error")
+    reply = got["reply"]
+    assert reply.extra["session_reset"] and client.session_resets == 1 and reply.actions.shape == (10, 6)
+    client.close()
+
+
+def test_a_call_the_server_cancels_is_asked_again(engine, server, make_twin, monkeypatch):
+    """A server shutting down finds its calls no longer active and cancels them (NoLongerWanted): if the robot is
+    still waiting it gets CANCELLED, and asks again rather than stopping the arm with an error."""
+    from smolmem.serve.engine import NoLongerWanted
+
+    frame = frame_of(make_twin(0))
+    expected = LocalPolicy(engine).act(frame, 0, episode_start=True, seed=5).actions
+    act, calls = engine.act, []
+
+    def cancelled_once(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 1:
+            raise NoLongerWanted("step 0: the server is stopping")
+        return act(*args, **kwargs)
+
+    monkeypatch.setattr(engine, "act", cancelled_once)
+    client = RemotePolicy(server.address)
+    np.testing.assert_array_equal(client.act(frame, 0, episode_start=True, seed=5).actions, expected)
+    assert len(calls) == 2
+    client.close()
+
+
 def test_slow_and_silent_connections_do_not_hold_up_a_robot(engine, server, make_twin):
     """Twenty connections that send half a handshake and then nothing, and one that opens a session and goes
     quiet: a robot that connects afterwards is served as usual."""

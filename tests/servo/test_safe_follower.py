@@ -102,7 +102,10 @@ def test_a_servo_that_does_not_answer_is_named_with_the_likely_causes(arm):
         robot.connect()
 
 
-def test_disconnect_returns_to_the_connect_pose_then_switches_torque_off(arm):
+@pytest.mark.parametrize("lost_replies", [0, 1])
+def test_disconnect_returns_to_the_connect_pose_then_switches_torque_off(arm, lost_replies):
+    """With `lost_replies`, the first read of the return to rest goes unanswered (a loose cable): it is asked
+    again, and the arm still ends at its connect pose, not wherever the lost packet left it."""
     bus, robot = arm(max_step=20.0)
     robot.connect()
     rest = robot.get_observation()
@@ -110,9 +113,11 @@ def test_disconnect_returns_to_the_connect_pose_then_switches_torque_off(arm):
         robot.send_action({"shoulder_pan.pos": rest["shoulder_pan.pos"] + 40.0})
         time.sleep(0.03)
     assert robot.get_observation()["shoulder_pan.pos"] > rest["shoulder_pan.pos"] + 20
+    if lost_replies:
+        bus.servo(1).add_fault(Fault("silent", lost_replies))
     robot.disconnect()
     s = bus.servo(1)
-    assert s.get("Torque_Enable") == 0
+    assert s.get("Torque_Enable") == 0 and not s.has("silent")
     mid = (s.get("Min_Position_Limit") + s.get("Max_Position_Limit")) / 2
     assert (s.get("Present_Position") - mid) * 360 / 4095 == pytest.approx(rest["shoulder_pan.pos"], abs=2.5)
 
