@@ -111,7 +111,7 @@ class SmolMemSOFollower(SOFollower):
         self._limiter = CommandLimiter(self.limits, self.envelope())
         for motor in self.bus.motors:
             self.bus.write("Torque_Limit", motor, int(self.limits.of("torque_limit", motor)))
-        self._rest = self.bus.sync_read("Present_Position", num_retry=self.config.num_read_retries)
+        self._rest = self._read("Present_Position")
         self._goal = dict(self._rest)
         self.stall.reset()
         self.check_health(force=True)
@@ -152,7 +152,7 @@ class SmolMemSOFollower(SOFollower):
         """LeRobot's configuration, and the goals set to where the joints are: enabling torque never jumps to a
         goal left over from an earlier session."""
         with self.bus.torque_disabled():
-            present = self.bus.sync_read("Present_Position", normalize=False)
+            present = self._read("Present_Position", normalize=False)
             self.bus.sync_write("Goal_Position", present, normalize=False)
             super().configure()  # switches torque on at its end: the goals are already where the joints are
 
@@ -224,9 +224,9 @@ class SmolMemSOFollower(SOFollower):
         if not force and now - self._last_health < self.config.health_every_s:
             return
         self._last_health = now
-        volts = self.bus.sync_read("Present_Voltage", normalize=False, num_retry=self.config.num_read_retries)
-        temps = self.bus.sync_read("Present_Temperature", normalize=False, num_retry=self.config.num_read_retries)
-        loads = self.bus.sync_read("Present_Load", normalize=False, num_retry=self.config.num_read_retries)
+        volts = self._read("Present_Voltage", normalize=False)
+        temps = self._read("Present_Temperature", normalize=False)
+        loads = self._read("Present_Load", normalize=False)
         for motor in self.bus.motors:
             v, t = volts[motor] / 10.0, float(temps[motor])
             verdict, why = self.health_thresholds.judge(v, t)
@@ -279,8 +279,8 @@ class SmolMemSOFollower(SOFollower):
         try:
             now = time.monotonic()
             goal = {motor_of(k): float(v) for k, v in action.items() if k.endswith(POSITION_SUFFIX)}
-            present = self.bus.sync_read("Present_Position", num_retry=self.config.num_read_retries)
-            current = self.bus.sync_read("Present_Current", normalize=False, num_retry=self.config.num_read_retries)
+            present = self._read("Present_Position")
+            current = self._read("Present_Current", normalize=False)
             self._current_ma = {m: c * CURRENT_MA_PER_UNIT for m, c in current.items()}
             error = {m: self._goal.get(m, present[m]) - present[m] for m in present}
             stalled = self.stall.update(current, error, now, present)
@@ -321,10 +321,15 @@ class SmolMemSOFollower(SOFollower):
             finally:
                 self.port_lock.release()
 
+    def _read(self, register: str, normalize: bool = True) -> dict:
+        """One register of every servo, asked again on a lost reply (LeRobot's `num_read_retries`): a packet lost
+        now and then is a cable's noise, not a broken arm."""
+        return self.bus.sync_read(register, normalize=normalize, num_retry=self.config.num_read_retries)
+
     def _return_to_rest(self, timeout_s: float = 4.0) -> None:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            present = self.bus.sync_read("Present_Position", num_retry=self.config.num_read_retries)
+            present = self._read("Present_Position")
             if all(abs(present[m] - self._rest[m]) < 2.0 for m in self._rest):
                 return
             goal, _ = self._limiter.limit(dict(self._rest), present, time.monotonic())
