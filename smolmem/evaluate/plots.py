@@ -66,3 +66,26 @@ def plot_losses(curves: dict[str, list[tuple[int, float]]], path: Path) -> Path:
     ax.set_yscale("log")
     ax.legend(fontsize=8)
     return _save(fig, path)
+
+
+def plot_learning_curves(runs: list[dict], path: Path, title: str = "") -> Path:
+    """runs: {"label", "rows": [{"train_minutes", "successes", "n"}, ...]}; success (95% CI) against minutes."""
+    from smolmem.evaluate.stats import wilson_interval
+
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.2, 3.4))
+    for run in runs:
+        rows = sorted(run["rows"], key=lambda r: r["train_minutes"])
+        xs = [r["train_minutes"] for r in rows]
+        ys = [100 * r["successes"] / r["n"] for r in rows]
+        cis = [wilson_interval(r["successes"], r["n"]) for r in rows]
+        errs = np.array([[y - 100 * lo for y, (lo, _) in zip(ys, cis, strict=True)],
+                         [100 * hi - y for y, (_, hi) in zip(ys, cis, strict=True)]])
+        ax.errorbar(xs, ys, yerr=errs, marker="o", capsize=3, label=run["label"])
+    ax.set_xlabel("training minutes (this CPU)")
+    ax.set_ylabel("success (%)")
+    ax.set_ylim(-2, 102)
+    ax.set_xlim(left=0)
+    ax.legend(fontsize=8, loc="upper left")
+    ax.set_title(title or "success on held-out seeds against training time (95% CI)", fontsize=9)
+    return _save(fig, path)

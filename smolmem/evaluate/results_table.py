@@ -22,7 +22,8 @@ BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
 HEADLINE_BEGIN, HEADLINE_END = "<!-- headline:begin -->", "<!-- headline:end -->"
 LATENCY_BEGIN, LATENCY_END = "<!-- latency:begin -->", "<!-- latency:end -->"
 # docs/policy.md's tables, in order
-LATENCY_FILES = ("policy_latency.json", "policy_latency_fp32_avx2.json", "policy_latency_from_smolvla.json")
+LATENCY_FILES = ("policy_latency.json", "policy_latency_bf16_avx512.json", "policy_latency_fp32_avx2.json",
+                 "policy_latency_from_smolvla.json")
 POLICY_NAMES = {"smolvla": "SmolVLA", "smolmem": "SmolMem", "smolmem-from-smolvla": "SmolMem from SmolVLA"}
 BLOCK_TITLES = {"test": "Test blocks (seeds no setting was chosen on; each touched once, to report)",
                 "validation": "Validation blocks (the seeds settings were chosen on: optimistic)"}
