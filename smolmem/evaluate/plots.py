@@ -76,10 +76,12 @@ def plot_learning_curves(runs: list[dict], path: Path, title: str = "") -> Path:
     fig, ax = plt.subplots(figsize=(5.2, 3.4))
     for run in runs:
         rows = sorted(run["rows"], key=lambda r: r["train_minutes"])
-        ys = np.array([100 * r["successes"] / r["n"] for r in rows])
-        lo, hi = 100 * np.array([wilson_interval(r["successes"], r["n"]) for r in rows]).T
-        ax.errorbar([r["train_minutes"] for r in rows], ys, yerr=[ys - lo, hi - ys], marker="o", capsize=3,
-                    label=run["label"])
+        xs = [r["train_minutes"] for r in rows]
+        ys = [100 * r["successes"] / r["n"] for r in rows]
+        cis = [wilson_interval(r["successes"], r["n"]) for r in rows]
+        errs = np.array([[y - 100 * lo for y, (lo, _) in zip(ys, cis, strict=True)],
+                         [100 * hi - y for y, (_, hi) in zip(ys, cis, strict=True)]])
+        ax.errorbar(xs, ys, yerr=errs, marker="o", capsize=3, label=run["label"])
     ax.set_xlabel("training minutes (this CPU)")
     ax.set_ylabel("success (%)")
     ax.set_ylim(-2, 102)
